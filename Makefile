@@ -1,0 +1,32 @@
+# DexFruit entry points. `make demo` and `make test` each set everything up first.
+VENV := .venv
+STAMP := $(VENV)/.installed-stamp
+export MUJOCO_GL ?= egl
+
+.PHONY: setup demo test lint bench clean
+
+$(STAMP): pyproject.toml scripts/setup.sh
+	bash scripts/setup.sh
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+## The main job: a short simulated episode batch, GIFs and metrics in outputs/demo/.
+demo: setup
+	$(VENV)/bin/dexfruit demo --out outputs/demo
+
+## Lint and the full test suite.
+test: setup lint
+	$(VENV)/bin/pytest
+
+lint: setup
+	$(VENV)/bin/ruff check src tests bench
+	$(VENV)/bin/ruff format --check src tests bench
+
+## Benchmarks; they print the figures recorded in BENCHMARKS.md.
+bench: setup
+	$(VENV)/bin/python bench/env_speed.py
+	$(VENV)/bin/python bench/tactile_synthesis.py
+
+clean:
+	rm -rf outputs .pytest_cache .ruff_cache

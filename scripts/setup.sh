@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# Set up DexFruit on a fresh Debian/Ubuntu machine: the system libraries MuJoCo's
+# offscreen renderer needs (EGL + Mesa, OSMesa as a fallback), then a virtual
+# environment at .venv with the package and its pinned dependencies.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+packages=(libegl1 libgl1-mesa-dri libgles2 libosmesa6)
+missing=()
+for p in "${packages[@]}"; do
+  dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  echo "installing system packages: ${missing[*]}"
+  sudo_cmd=""
+  [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
+  $sudo_cmd apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $sudo_cmd apt-get install -y -qq "${missing[@]}"
+fi
+
+python=${PYTHON:-python3.11}
+if [ ! -x .venv/bin/python ]; then
+  "$python" -m venv .venv
+fi
+.venv/bin/python -m pip install -q --upgrade pip
+# torch 2.14.1 + torchvision 0.29.1 come from pip (not uv/poetry); see docs/install.md.
+.venv/bin/python -m pip install -q -e ".[dev]"
+echo "DexFruit installed in .venv (try: .venv/bin/dexfruit --help)"

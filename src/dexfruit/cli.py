@@ -1,0 +1,197 @@
+"""The `dexfruit` command line: one subcommand per task, each with its own --help."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from dexfruit import __version__
+
+FRUITS = ("strawberry", "tomato", "blackberry")
+SIZES = ("small", "medium", "large")
+
+
+def _rollout(args: argparse.Namespace) -> int:
+    from dexfruit.evaluation.rollout import RolloutConfig, run_rollouts
+
+    config = RolloutConfig(
+        controller=args.controller,
+        fruit=args.fruit,
+        size=args.size,
+        episodes=args.episodes,
+        seed=args.seed,
+        same_fruit=args.same_fruit,
+        image_size=args.image_size,
+        tactile_size=args.tactile_size,
+        max_steps=args.max_steps,
+    )
+    report = run_rollouts(config, video_path=args.video, progress=not args.no_progress)
+    if not args.episodes_detail:
+        report.pop("episodes")
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        _print_summary(report)
+    return 0
+
+
+def _print_summary(report: dict) -> None:
+    c = report["config"]
+    print(
+        f"{c['controller']:>15} {c['fruit']}/{c['size']}: success {report['success_rate']:.0%}, "
+        f"drops {report['drop_rate']:.0%}, bruise {report['bruise_pct']:.2f}%, "
+        f"stiffness {report['stiffness_pct']:.1f}%, "
+        f"max force {report['mean_max_contact_force_n']:.2f} N, "
+        f"{report['steps_per_second']:.0f} steps/s"
+    )
+
+
+def _demo(args: argparse.Namespace) -> int:
+    """The quick end-to-end demo: both scripted grasps on small and large strawberries."""
+    from dexfruit.evaluation.rollout import RolloutConfig, run_rollouts
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    reports = []
+    for size in ("small", "large"):
+        for controller in ("scripted", "scripted-fixed"):
+            config = RolloutConfig(
+                controller=controller, fruit="strawberry", size=size, episodes=args.episodes,
+                seed=args.seed,
+            )
+            video = out / f"{controller}_strawberry_{size}.gif"
+            report = run_rollouts(config, video_path=video, video_episodes=1)
+            report.pop("episodes")
+            _print_summary(report)
+            reports.append(report)
+    (out / "metrics.json").write_text(json.dumps(reports, indent=2))
+    print(f"videos and metrics.json written to {out}/")
+    return 0
+
+
+def _tactile_energy(args: argparse.Namespace) -> int:
+    import numpy as np
+    from PIL import Image
+
+    from dexfruit.tactile import TAU, contact_energy, difference_image
+
+    images = []
+    for path in (args.reference, args.frame):
+        try:
+            images.append(np.asarray(Image.open(path).convert("RGB")))
+        except (OSError, ValueError) as err:
+            raise SystemExit(f"error: cannot read image {path}: {err}") from err
+    if images[0].shape != images[1].shape:
+        raise SystemExit(
+            f"error: reference is {images[0].shape[1]}x{images[0].shape[0]} but frame is "
+            f"{images[1].shape[1]}x{images[1].shape[0]}; both must come from the same sensor "
+            "at the same resolution"
+        )
+    tau = TAU if args.tau is None else args.tau
+    energy = float(contact_energy(difference_image(images[1], images[0], gain=args.gain)))
+    result = {"energy": energy, "tau": tau, "contact": energy >= tau, "gain": args.gain}
+    print(json.dumps(result) if args.json else f"energy {energy:.1f} (tau {tau}): "
+          f"{'contact' if result['contact'] else 'no contact'}")
+    return 0
+
+
+def _snapshot(args: argparse.Namespace) -> int:
+    from dexfruit.sim.snapshot import write_snapshots
+
+    for path in write_snapshots(Path(args.out), fruit=args.fruit, size=args.size, seed=args.seed):
+        print(path)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dexfruit",
+        description="DexFruit: gentle robotic fruit handling with optical touch, in simulation "
+        "and (later) on real hardware. Run `dexfruit COMMAND --help` for each command.",
+    )
+    parser.add_argument("--version", action="version", version=f"dexfruit {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser(
+        "rollout",
+        help="run episodes of a grasp controller and print metrics",
+        description="Run N pick-and-place episodes in the simulated world and print the "
+        "paper's metrics: success rate, drop rate, true bruised surface %% and %% stiffness "
+        "kept (stiffness probe after vs before).",
+    )
+    p.add_argument("--controller", choices=("scripted", "scripted-fixed"), default="scripted",
+                   help="scripted: close until tactile contact, squeeze just enough; "
+                   "scripted-fixed: close to one average-fruit width (default: %(default)s)")
+    p.add_argument("--fruit", choices=FRUITS, default="strawberry")
+    p.add_argument("--size", choices=SIZES, default="medium",
+                   help="size class (tomatoes have only small and medium)")
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--same-fruit", action="store_true",
+                   help="regrasp one fruit instance in every episode, carrying its damage "
+                   "(the paper's protocol)")
+    p.add_argument("--video", metavar="PATH", help="write the first episodes as .gif or .mp4")
+    p.add_argument("--image-size", type=int, default=96, help="wrist image side (px)")
+    p.add_argument("--tactile-size", type=int, default=96, help="DenseTact image side (px)")
+    p.add_argument("--max-steps", type=int, default=200, help="step limit per episode (10 Hz)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--episodes-detail", action="store_true",
+                   help="include per-episode records in the output")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.set_defaults(func=_rollout)
+
+    p = sub.add_parser(
+        "demo",
+        help="quick end-to-end demo on simulated strawberries",
+        description="Both scripted grasps on small and large strawberries: prints metrics "
+        "and writes one GIF per run (wrist view, both DenseTact images, their difference "
+        "images) and metrics.json.",
+    )
+    p.add_argument("--out", default="outputs/demo")
+    p.add_argument("--episodes", type=int, default=3)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_demo)
+
+    p = sub.add_parser("tactile", help="tactile tools (contact energy)")
+    tsub = p.add_subparsers(dest="tactile_command", required=True, metavar="TOOL")
+    e = tsub.add_parser(
+        "energy",
+        help="contact energy of a sensor frame against its reference",
+        description="Contact energy E = sum(g^2) of the difference image g = |gray(frame) - "
+        "gray(reference)| x gain / 255, normalised to 224x224 pixels so the paper's "
+        "tau = 500 holds at any resolution. Use it to calibrate tau on a real DenseTact.",
+    )
+    e.add_argument("--reference", required=True, help="image of the unpressed sensor")
+    e.add_argument("frame", help="image to test for contact")
+    e.add_argument("--tau", type=float, default=None, help="contact threshold (default 500)")
+    e.add_argument("--gain", type=float, default=8.0, help="difference gain (default 8)")
+    e.add_argument("--json", action="store_true")
+    e.set_defaults(func=_tactile_energy)
+
+    p = sub.add_parser(
+        "snapshot",
+        help="render pictures of the scene and the tactile images",
+        description="Render the scene overview, the wrist camera view and the DenseTact "
+        "images before and at contact, as PNGs.",
+    )
+    p.add_argument("--out", default="docs/images")
+    p.add_argument("--fruit", choices=FRUITS, default="strawberry")
+    p.add_argument("--size", choices=SIZES, default="medium")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_snapshot)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Evaluation: rollouts of controllers and policies in the simulated world, and reports."""

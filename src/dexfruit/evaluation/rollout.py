@@ -1,0 +1,135 @@
+"""Run episodes of a controller in the simulated world and report the paper's metrics.
+
+Metrics (paper Section V): success = fruit moved from the start to the goal
+(independent of damage); drop rate; bruise % = true bruised surface share from
+the simulator's damage state; % stiffness = probe after / before (Section IV-C).
+With `same_fruit` every episode regrasps one fruit instance, carrying its damage,
+as the paper's protocol does (25-50 trials per fruit).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from dexfruit.sim.controllers import CONTROLLERS
+from dexfruit.sim.env import PickPlaceEnv
+from dexfruit.sim.probe import stiffness_pct
+from dexfruit.tactile import difference_image
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    controller: str = "scripted"
+    fruit: str = "strawberry"
+    size: str = "medium"
+    episodes: int = 5
+    seed: int = 0
+    same_fruit: bool = False
+    image_size: int = 96
+    tactile_size: int = 96
+    max_steps: int = 200
+
+
+def video_frame(obs: dict) -> np.ndarray:
+    """Wrist view, both tactile images and their difference images, side by side."""
+    size = obs["tactile_left"].shape[0]
+    wrist = obs["wrist_rgb"]
+    if wrist.shape[0] != size:
+        from PIL import Image
+
+        wrist = np.asarray(Image.fromarray(wrist).resize((size, size)))
+    diffs = [
+        np.repeat(difference_image(obs[f"tactile_{s}"], obs[f"tactile_{s}_ref"])[..., None], 3, -1)
+        for s in ("left", "right")
+    ]
+    top = np.concatenate([wrist, obs["tactile_left"], obs["tactile_right"]], axis=1)
+    bottom = np.concatenate([np.zeros_like(wrist), *diffs], axis=1)
+    return np.concatenate([top, bottom], axis=0)
+
+
+def run_rollouts(
+    config: RolloutConfig,
+    video_path: str | Path | None = None,
+    video_episodes: int = 2,
+    progress: bool = True,
+) -> dict:
+    """Run the episodes; returns the metrics as a JSON-ready dict."""
+    if config.controller not in CONTROLLERS:
+        raise ValueError(f"unknown controller {config.controller!r}; choose {sorted(CONTROLLERS)}")
+    env = PickPlaceEnv(
+        fruit=config.fruit,
+        size=config.size,
+        same_fruit=config.same_fruit,
+        max_steps=config.max_steps,
+        image_size=config.image_size,
+        tactile_size=config.tactile_size,
+    )
+    controller = CONTROLLERS[config.controller](env.world.catalogue, env.world.catalogue.fruit(config.fruit))
+    frames: list[np.ndarray] = []
+    episodes = []
+    steps, step_time = 0, 0.0
+    bar = tqdm(range(config.episodes), desc=f"{config.controller} {config.fruit}/{config.size}",
+               disable=not progress, unit="ep")
+    for ep in bar:
+        obs, info = env.reset(seed=config.seed + ep if ep == 0 or not config.same_fruit else None)
+        before = env.initial_probe if config.same_fruit else env.probe()
+        controller.reset(obs, info)
+        while True:
+            action = controller.act(obs, 1.0 / env.config.control_hz)
+            t0 = time.perf_counter()
+            obs, _, terminated, truncated, info = env.step(action)
+            step_time += time.perf_counter() - t0
+            steps += 1
+            if video_path is not None and ep < video_episodes:
+                frames.append(video_frame(obs))
+            if terminated or truncated:
+                break
+        after = env.probe()
+        episodes.append(
+            {
+                "episode": ep,
+                "success": info["is_success"],
+                "dropped": info["dropped"],
+                "steps": env.steps,
+                "bruise_pct": 100.0 * info["bruise_fraction"],
+                "stiffness_pct": stiffness_pct(before, after),
+                "max_contact_force_n": info["max_contact_force"].tolist(),
+                "fruit": info["fruit"],
+            }
+        )
+        bar.set_postfix(success=np.mean([e["success"] for e in episodes]))
+    env.close()
+    if video_path is not None and frames:
+        write_video(video_path, frames, fps=env.config.control_hz)
+    per_fruit = episodes[-1:] if config.same_fruit else episodes
+    return {
+        "config": asdict(config),
+        "success_rate": float(np.mean([e["success"] for e in episodes])),
+        "drop_rate": float(np.mean([e["dropped"] for e in episodes])),
+        "bruise_pct": float(np.mean([e["bruise_pct"] for e in per_fruit])),
+        "stiffness_pct": float(np.mean([e["stiffness_pct"] for e in per_fruit])),
+        "mean_max_contact_force_n": float(
+            np.mean([np.mean(e["max_contact_force_n"]) for e in episodes])
+        ),
+        "steps_per_second": steps / step_time if step_time > 0 else 0.0,
+        "episodes": episodes,
+    }
+
+
+def write_video(path: str | Path, frames: list[np.ndarray], fps: float) -> None:
+    """Write frames as GIF or MP4 (chosen by the suffix), via a temporary file."""
+    import imageio.v3 as iio
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".partial" + path.suffix)
+    if path.suffix.lower() == ".gif":
+        iio.imwrite(tmp, np.stack(frames), duration=1000.0 / fps, loop=0)
+    else:
+        iio.imwrite(tmp, np.stack(frames), fps=fps, codec="libx264", macro_block_size=1)
+    tmp.replace(path)
