@@ -5,9 +5,7 @@ from hypothesis import strategies as st
 
 from dexfruit.rotations import matrix_to_rot6d, quat_to_matrix, rot6d_to_matrix
 
-quats = st.lists(st.floats(-1, 1), min_size=4, max_size=4).filter(
-    lambda q: np.linalg.norm(q) > 0.1
-)
+quats = st.lists(st.floats(-1, 1), min_size=4, max_size=4).filter(lambda q: np.linalg.norm(q) > 0.1)
 
 
 @given(quats)

@@ -43,7 +43,7 @@ def _print_summary(report: dict) -> None:
         f"{c['controller']:>15} {c['fruit']}/{c['size']}: success {report['success_rate']:.0%}, "
         f"drops {report['drop_rate']:.0%}, bruise {report['bruise_pct']:.2f}%, "
         f"stiffness {report['stiffness_pct']:.1f}%, "
-        f"max force {report['mean_max_contact_force_n']:.2f} N, "
+        f"hold force {report['hold_force_n']:.2f} N, "
         f"{report['steps_per_second']:.0f} steps/s"
     )
 
@@ -58,7 +58,10 @@ def _demo(args: argparse.Namespace) -> int:
     for size in ("small", "large"):
         for controller in ("scripted", "scripted-fixed"):
             config = RolloutConfig(
-                controller=controller, fruit="strawberry", size=size, episodes=args.episodes,
+                controller=controller,
+                fruit="strawberry",
+                size=size,
+                episodes=args.episodes,
                 seed=args.seed,
             )
             video = out / f"{controller}_strawberry_{size}.gif"
@@ -92,8 +95,11 @@ def _tactile_energy(args: argparse.Namespace) -> int:
     tau = TAU if args.tau is None else args.tau
     energy = float(contact_energy(difference_image(images[1], images[0], gain=args.gain)))
     result = {"energy": energy, "tau": tau, "contact": energy >= tau, "gain": args.gain}
-    print(json.dumps(result) if args.json else f"energy {energy:.1f} (tau {tau}): "
-          f"{'contact' if result['contact'] else 'no contact'}")
+    print(
+        json.dumps(result)
+        if args.json
+        else f"energy {energy:.1f} (tau {tau}): {'contact' if result['contact'] else 'no contact'}"
+    )
     return 0
 
 
@@ -121,24 +127,36 @@ def build_parser() -> argparse.ArgumentParser:
         "paper's metrics: success rate, drop rate, true bruised surface %% and %% stiffness "
         "kept (stiffness probe after vs before).",
     )
-    p.add_argument("--controller", choices=("scripted", "scripted-fixed"), default="scripted",
-                   help="scripted: close until tactile contact, squeeze just enough; "
-                   "scripted-fixed: close to one average-fruit width (default: %(default)s)")
+    p.add_argument(
+        "--controller",
+        choices=("scripted", "scripted-fixed"),
+        default="scripted",
+        help="scripted: close until tactile contact, squeeze just enough; "
+        "scripted-fixed: close to one average-fruit width (default: %(default)s)",
+    )
     p.add_argument("--fruit", choices=FRUITS, default="strawberry")
-    p.add_argument("--size", choices=SIZES, default="medium",
-                   help="size class (tomatoes have only small and medium)")
+    p.add_argument(
+        "--size",
+        choices=SIZES,
+        default="medium",
+        help="size class (tomatoes have only small and medium)",
+    )
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--same-fruit", action="store_true",
-                   help="regrasp one fruit instance in every episode, carrying its damage "
-                   "(the paper's protocol)")
+    p.add_argument(
+        "--same-fruit",
+        action="store_true",
+        help="regrasp one fruit instance in every episode, carrying its damage "
+        "(the paper's protocol)",
+    )
     p.add_argument("--video", metavar="PATH", help="write the first episodes as .gif or .mp4")
     p.add_argument("--image-size", type=int, default=96, help="wrist image side (px)")
     p.add_argument("--tactile-size", type=int, default=96, help="DenseTact image side (px)")
     p.add_argument("--max-steps", type=int, default=200, help="step limit per episode (10 Hz)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--episodes-detail", action="store_true",
-                   help="include per-episode records in the output")
+    p.add_argument(
+        "--episodes-detail", action="store_true", help="include per-episode records in the output"
+    )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=_rollout)
 

@@ -52,4 +52,3 @@ def quat_to_matrix(quat: np.ndarray) -> np.ndarray:
         ],
         axis=-2,
     )
-

@@ -69,22 +69,31 @@ def run_rollouts(
         image_size=config.image_size,
         tactile_size=config.tactile_size,
     )
-    controller = CONTROLLERS[config.controller](env.world.catalogue, env.world.catalogue.fruit(config.fruit))
+    controller = CONTROLLERS[config.controller](
+        env.world.catalogue, env.world.catalogue.fruit(config.fruit)
+    )
     frames: list[np.ndarray] = []
     episodes = []
     steps, step_time = 0, 0.0
-    bar = tqdm(range(config.episodes), desc=f"{config.controller} {config.fruit}/{config.size}",
-               disable=not progress, unit="ep")
+    bar = tqdm(
+        range(config.episodes),
+        desc=f"{config.controller} {config.fruit}/{config.size}",
+        disable=not progress,
+        unit="ep",
+    )
     for ep in bar:
         obs, info = env.reset(seed=config.seed + ep if ep == 0 or not config.same_fruit else None)
         before = env.initial_probe if config.same_fruit else env.probe()
         controller.reset(obs, info)
+        hold_forces = []
         while True:
             action = controller.act(obs, 1.0 / env.config.control_hz)
             t0 = time.perf_counter()
             obs, _, terminated, truncated, info = env.step(action)
             step_time += time.perf_counter() - t0
             steps += 1
+            if info["held"]:
+                hold_forces.append(float(info["contact_force"].mean()))
             if video_path is not None and ep < video_episodes:
                 frames.append(video_frame(obs))
             if terminated or truncated:
@@ -99,6 +108,7 @@ def run_rollouts(
                 "bruise_pct": 100.0 * info["bruise_fraction"],
                 "stiffness_pct": stiffness_pct(before, after),
                 "max_contact_force_n": info["max_contact_force"].tolist(),
+                "hold_force_n": float(np.median(hold_forces)) if hold_forces else 0.0,
                 "fruit": info["fruit"],
             }
         )
@@ -113,9 +123,8 @@ def run_rollouts(
         "drop_rate": float(np.mean([e["dropped"] for e in episodes])),
         "bruise_pct": float(np.mean([e["bruise_pct"] for e in per_fruit])),
         "stiffness_pct": float(np.mean([e["stiffness_pct"] for e in per_fruit])),
-        "mean_max_contact_force_n": float(
-            np.mean([np.mean(e["max_contact_force_n"]) for e in episodes])
-        ),
+        "hold_force_n": float(np.mean([e["hold_force_n"] for e in episodes])),
+        "max_contact_force_n": float(np.max([e["max_contact_force_n"] for e in episodes])),
         "steps_per_second": steps / step_time if step_time > 0 else 0.0,
         "episodes": episodes,
     }

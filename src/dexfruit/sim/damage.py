@@ -59,10 +59,16 @@ def patch_pressure(
     force: float,
     radius_eff: float,
     modulus_pa: float,
+    min_pressure: float = 0.0,
 ) -> np.ndarray:
-    """Hertz pressure (Pa) on every patch for one contact (body-frame positions)."""
+    """Hertz pressure (Pa) on every patch for one contact (body-frame positions).
+
+    Returns zeros when even the peak pressure is below `min_pressure`.
+    """
     a, p0 = hertz_patch(force, radius_eff, modulus_pa)
     if a == 0.0:
+        return np.zeros(len(patch_positions))
+    if p0 < min_pressure:  # nothing on this patch can reach a threshold: skip the work
         return np.zeros(len(patch_positions))
     r2 = np.sum((patch_positions - contact_point) ** 2, axis=1) / (a * a)
     return p0 * np.sqrt(np.clip(1.0 - r2, 0.0, None))

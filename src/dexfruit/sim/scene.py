@@ -28,6 +28,8 @@ CONTACT_IMPEDANCE = 0.99
 #: mass. Measured once on the real scene (tests/test_physics.py checks the result):
 #: the compliance MuJoCo produces is within a few percent of the catalogue's.
 PAIR_MASS_FACTOR = 0.82
+#: Time constant of the dome-fruit friction constraints (s); twice the physics step.
+FRICTION_TIMECONST = 0.002
 
 
 @dataclass(frozen=True)
@@ -108,9 +110,9 @@ def build_scene(
         userface=geometry.faces.ravel().tolist(),
         usertexcoord=geometry.texcoords.ravel().tolist(),
         userfacetexcoord=geometry.face_texcoords.ravel().tolist(),
-        # Collisions use the convex hull; 64 hull vertices keep mesh collision cheap
-        # (a full-resolution hull made each physics step ~3x slower).
-        maxhullvert=64,
+        # Collisions use the convex hull; 256 hull vertices keep it within ~0.2 mm of the
+        # surface the tactile images see, at a fraction of a full hull's collision cost.
+        maxhullvert=256,
     )
     start_z = CRADLE_TOP - float(geometry.vertices[:, 2].min()) + 0.001
     body = mj.worldbody.add_body(name="fruit", pos=[0.0, 0.0, start_z])
@@ -137,6 +139,9 @@ def build_scene(
         pair.friction = [spec.friction, spec.friction, 0.002, 0.0001, 0.0001]
         pair.solref = list(pair_solref(k_series, instance.mass))
         pair.solimp = [CONTACT_IMPEDANCE, CONTACT_IMPEDANCE, 0.001, 0.5, 2.0]
+        # Friction is stiff although the normal is compliant: with the normal's softness
+        # a held fruit would creep out of the grip (a soft-constraint artefact).
+        pair.solreffriction = [2.0 * FRICTION_TIMECONST, 1.0]
     model = mj.compile()
 
     def geom(name: str) -> int:

@@ -14,12 +14,12 @@
 -->
 <mujoco model="dexfruit_pick_place">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.001" integrator="implicitfast" cone="elliptic" impratio="10"
-          noslip_iterations="4"/>
+  <option timestep="0.002" integrator="implicitfast" cone="elliptic" impratio="10"
+         />
   <visual>
-    <!-- No shadow map and no reflections: on a CPU renderer each would cost more than the
-         whole rest of the frame (notes: default shadows ~30 ms). -->
-    <quality shadowsize="0" offsamples="0"/>
+    <!-- No shadow map, no reflections, coarse primitive tessellation: on a CPU renderer each
+         would cost more than the whole rest of the frame (notes: default shadows ~30 ms). -->
+    <quality shadowsize="0" offsamples="0" numslices="12" numstacks="8" numquads="1"/>
     <global offwidth="640" offheight="480"/>
     <headlight ambient="0.35 0.35 0.35" diffuse="0.55 0.55 0.55" specular="0.1 0.1 0.1"/>
   </visual>
@@ -34,7 +34,7 @@
     <default class="dome">
       <!-- The domes touch the fruit only through explicit <pair>s (see scene.py), whose
            compliance comes from the fruit catalogue; bits 4 keep them out of default contacts. -->
-      <geom type="sphere" size="0.0125" contype="4" conaffinity="4" rgba="0.85 0.85 0.82 0.95"
+      <geom type="sphere" size="0.0125" contype="4" conaffinity="4" rgba="0.85 0.85 0.82 1"
             mass="0.004"/>
     </default>
   </default>

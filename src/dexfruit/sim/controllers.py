@@ -1,0 +1,183 @@
+"""Hand-written grasp controllers for the pick-and-place task (no learning).
+
+`TactileGrasp` closes the jaw slowly until both DenseTact images show contact
+(energy >= tau), then squeezes a fixed small extra amount: the force a fruit of
+its kind needs against slipping, divided by the fingertip's series stiffness.
+It adapts to every fruit size because the contact decides where the squeeze
+starts. `FixedGrasp` is the same motion with the jaw closed to one width, the
+kind's average fruit width less the same squeeze: what a policy that overfits
+to the average size does (paper Section V-D). It misses or drops small fruit and
+over-squeezes large ones.
+
+Both read the observation (pose and tactile images) and, for where to reach,
+the fruit's grasp point from `info` (the operator's eyes); neither sees forces.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum, auto
+
+import numpy as np
+
+from dexfruit.rotations import matrix_to_rot6d
+from dexfruit.sim.catalogue import Catalogue, FruitSpec
+from dexfruit.sim.env import GOAL_CENTER
+from dexfruit.sim.scene import series_stiffness
+from dexfruit.sim.world import TOP_DOWN
+from dexfruit.tactile import TAU, tactile_energy
+
+GRAVITY = 9.81
+
+
+class Phase(Enum):
+    APPROACH = auto()
+    DESCEND = auto()
+    CLOSE = auto()
+    SQUEEZE = auto()
+    LIFT = auto()
+    CARRY = auto()
+    PLACE = auto()
+    RELEASE = auto()
+    RETREAT = auto()
+    DONE = auto()
+
+
+@dataclass(frozen=True)
+class GraspConfig:
+    """Motion parameters shared by both controllers."""
+
+    speed: float = 0.12
+    """Wrist speed between waypoints (m/s)."""
+    hover: float = 0.06
+    """Height above the grasp point to approach from and to lift to (m)."""
+    close_speed: float = 0.008
+    """Jaw closing speed while feeling for contact (m/s of opening)."""
+    safety_factor: float = 2.0
+    """Hold force / the force that just balances the heaviest fruit of the kind."""
+    settle_steps: int = 4
+    """Control steps to let the squeeze settle before lifting."""
+    release_steps: int = 6
+    tau: float = TAU
+
+
+def hold_squeeze(catalogue: Catalogue, spec: FruitSpec, safety_factor: float) -> float:
+    """Extra closure per finger (m) past contact that holds the kind's heaviest fruit."""
+    heaviest = max(s.mass[1] for s in spec.sizes.values())
+    force = safety_factor * heaviest * GRAVITY / (2.0 * spec.friction)
+    k = series_stiffness(spec.stiffness_n_per_mm, catalogue.sensor.gel_stiffness_n_per_mm)
+    return force / (k * 1e3)
+
+
+def average_width(spec: FruitSpec) -> float:
+    """Mean fruit width over the kind's size classes (class midpoints)."""
+    lengths = [0.5 * (s.length[0] + s.length[1]) for s in spec.sizes.values()]
+    return float(np.mean(lengths)) * 0.5 * (spec.aspect[0] + spec.aspect[1])
+
+
+class TactileGrasp:
+    """Pick and place, closing the jaw until the DenseTact images show contact."""
+
+    fixed_width: float | None = None
+
+    def __init__(self, catalogue: Catalogue, spec: FruitSpec, config: GraspConfig | None = None):
+        self.config = config or GraspConfig()
+        self.squeeze = hold_squeeze(catalogue, spec, self.config.safety_factor)
+        self.max_opening = catalogue.gripper.max_opening
+
+    def reset(self, obs: dict, info: dict) -> None:
+        self.phase = Phase.APPROACH
+        self.grasp_point = np.asarray(info["grasp_point"], dtype=np.float64).copy()
+        self.target = obs["pose"][:3].copy()
+        self.closure = 0.0
+        self.counter = 0
+        self.lift_z = self.grasp_point[2] + self.config.hover
+        # Set the fruit down with its lowest point 3 mm above the table.
+        self.place_z = self.grasp_point[2] - float(info["fruit_bottom"]) + 0.003
+        self.rot6d = matrix_to_rot6d(TOP_DOWN)
+
+    def _closure_for_width(self, width: float) -> float:
+        return float(np.clip(1.0 - width / self.max_opening, 0.0, 1.0))
+
+    def _move(self, goal: np.ndarray, dt: float) -> bool:
+        delta = goal - self.target
+        dist = float(np.linalg.norm(delta))
+        step = self.config.speed * dt
+        self.target = goal.copy() if dist <= step else self.target + delta * step / dist
+        return dist <= step
+
+    def _contact(self, obs: dict) -> bool:
+        energies = [
+            tactile_energy(obs[f"tactile_{s}"], obs[f"tactile_{s}_ref"]) for s in ("left", "right")
+        ]
+        return min(energies) >= self.config.tau
+
+    def _close_phase(self, obs: dict, dt: float) -> None:
+        """Feel for contact; on contact squeeze `self.squeeze` per finger past it."""
+        if self._contact(obs):
+            width_at_contact = (1.0 - obs["pose"][9]) * self.max_opening
+            self.hold_closure = self._closure_for_width(width_at_contact - 2.0 * self.squeeze)
+            self.phase, self.counter = Phase.SQUEEZE, 0
+        elif self.closure >= 1.0:
+            self.hold_closure = 1.0
+            self.phase, self.counter = Phase.SQUEEZE, 0  # closed on nothing: a miss
+        else:
+            self._close_towards(1.0, dt)
+
+    def _close_towards(self, closure: float, dt: float) -> None:
+        """Move the jaw command towards `closure` at the feeling speed (no slamming)."""
+        step = self.config.close_speed * dt / self.max_opening
+        self.closure = float(np.clip(closure, self.closure - step, self.closure + step))
+
+    def act(self, obs: dict, dt: float = 0.1) -> np.ndarray:
+        c, p = self.config, self.phase
+        if p is Phase.APPROACH:
+            if self._move(self.grasp_point + [0, 0, c.hover], dt):
+                self.phase = Phase.DESCEND
+        elif p is Phase.DESCEND:
+            if self._move(self.grasp_point, dt):
+                self.counter += 1
+                if self.counter >= 2:
+                    self.phase = Phase.CLOSE
+                    # Close fast to a little outside the widest fruit the jaw may meet.
+                    self.closure = self._closure_for_width(self.max_opening * 0.75)
+        elif p is Phase.CLOSE:
+            if self.fixed_width is not None:
+                self.hold_closure = self._closure_for_width(self.fixed_width)
+                self.phase, self.counter = Phase.SQUEEZE, 0
+            else:
+                self._close_phase(obs, dt)
+        elif p is Phase.SQUEEZE:
+            self._close_towards(self.hold_closure, dt)
+            if self.closure == self.hold_closure:
+                self.counter += 1
+            if self.counter >= c.settle_steps:
+                self.phase = Phase.LIFT
+        elif p is Phase.LIFT:
+            if self._move(np.array([*self.grasp_point[:2], self.lift_z]), dt):
+                self.phase = Phase.CARRY
+        elif p is Phase.CARRY:
+            if self._move(np.array([*GOAL_CENTER, self.lift_z]), dt):
+                self.phase = Phase.PLACE
+        elif p is Phase.PLACE:
+            if self._move(np.array([*GOAL_CENTER, self.place_z]), dt):
+                self.phase, self.counter = Phase.RELEASE, 0
+        elif p is Phase.RELEASE:
+            self.closure = 0.0
+            self.counter += 1
+            if self.counter >= c.release_steps:
+                self.phase = Phase.RETREAT
+        elif p is Phase.RETREAT and self._move(np.array([*GOAL_CENTER, self.lift_z]), dt):
+            self.phase = Phase.DONE
+        return np.concatenate([self.target, self.rot6d, [self.closure]])
+
+
+class FixedGrasp(TactileGrasp):
+    """The same pick and place with the jaw closed to one average-fruit width."""
+
+    def __init__(self, catalogue: Catalogue, spec: FruitSpec, config: GraspConfig | None = None):
+        super().__init__(catalogue, spec, config)
+        self.fixed_width = average_width(spec) - 2.0 * self.squeeze
+
+
+CONTROLLERS = {"scripted": TactileGrasp, "scripted-fixed": FixedGrasp}

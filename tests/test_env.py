@@ -1,0 +1,96 @@
+"""The gymnasium environment: API conformance, determinism, action rules, sensing."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import dexfruit.sim  # noqa: F401  (registers the env id)
+from dexfruit.rotations import matrix_to_rot6d
+from dexfruit.sim.env import PickPlaceEnv
+from dexfruit.sim.world import TOP_DOWN, WORKSPACE_HIGH, WORKSPACE_LOW
+from dexfruit.tactile import TAU
+
+
+@pytest.fixture(scope="module")
+def env():
+    env = PickPlaceEnv(fruit="strawberry", size="medium", image_size=64, tactile_size=64)
+    yield env
+    env.close()
+
+
+def hold(env, position, closure=0.0):
+    return np.concatenate([position, matrix_to_rot6d(TOP_DOWN), [closure]])
+
+
+def test_registered_id_makes_the_env():
+    env = gym.make(
+        "dexfruit/PickPlace-v0", fruit="tomato", size="small", image_size=32, tactile_size=32
+    )
+    obs, info = env.reset(seed=3)
+    assert obs["wrist_rgb"].shape == (32, 32, 3)
+    assert info["fruit"]["kind"] == "tomato"
+    env.close()
+
+
+def test_passes_gymnasium_env_checker(env):
+    check_env(env, skip_render_check=True)
+
+
+def test_reset_with_a_seed_is_deterministic(env):
+    def run(seed):
+        obs, info = env.reset(seed=seed)
+        action = hold(env, obs["pose"][:3] + [0.02, 0.0, -0.02])
+        for _ in range(3):
+            obs, *_ = env.step(action)
+        return obs, info
+
+    (a, ia), (b, ib) = run(11), run(11)
+    assert ia["fruit"] == ib["fruit"]
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    c, ic = run(12)
+    assert ic["fruit"] != ia["fruit"]
+
+
+def test_nan_action_is_refused_and_leaves_the_state_untouched(env):
+    obs, _ = env.reset(seed=0)
+    qpos = env.world.data.qpos.copy()
+    bad = hold(env, obs["pose"][:3])
+    bad[1] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(bad)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(7))
+    degenerate = hold(env, obs["pose"][:3])
+    degenerate[3:9] = 0.0
+    with pytest.raises(ValueError, match="rotation"):
+        env.step(degenerate)
+    np.testing.assert_array_equal(env.world.data.qpos, qpos)
+
+
+def test_out_of_range_action_is_clipped_to_the_workspace(env):
+    env.reset(seed=0)
+    far = hold(env, np.array([5.0, -5.0, -1.0]), closure=7.0)
+    for _ in range(40):
+        obs, *_ = env.step(far)
+    pose = obs["pose"]
+    assert np.all(pose[:3] >= WORKSPACE_LOW - 0.01) and np.all(pose[:3] <= WORKSPACE_HIGH + 0.01)
+    assert pose[2] >= WORKSPACE_LOW[2] - 0.005
+    assert 0.0 <= pose[9] <= 1.0 + 1e-6
+
+
+def test_wrist_follows_targets_no_faster_than_the_speed_limit(env):
+    obs, _ = env.reset(seed=0)
+    start = obs["pose"][:3]
+    obs, *_ = env.step(hold(env, start + [0.2, 0.0, 0.0]))
+    moved = np.linalg.norm(obs["pose"][:3] - start)
+    limit = env.config.max_linear_speed / env.config.control_hz
+    assert 0.5 * limit < moved <= limit + 0.003
+
+
+def test_no_contact_energy_is_far_below_tau(env):
+    obs, info = env.reset(seed=0)
+    assert np.all(info["tactile_energy"] < 0.2 * TAU)
+    assert not info["held"] and not info["is_success"]
+    assert info["bruise_fraction"] == 0.0
