@@ -114,8 +114,8 @@ def test_unpressed_frames_differ_by_noise_only(sensor224: DenseTactSensor) -> No
 
 def test_light_press_is_a_contact(sensor224: DenseTactSensor) -> None:
     e = energy(sensor224, 0.15)
-    assert 2000.0 <= e <= 8000.0
-    assert energy(sensor224, 0.05) >= TAU
+    assert 1500.0 <= e <= 8000.0
+    assert energy(sensor224, 0.1) >= TAU
 
 
 def test_energy_grows_with_depth(sensor224: DenseTactSensor) -> None:

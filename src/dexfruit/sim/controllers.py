@@ -1,13 +1,13 @@
 """Hand-written grasp controllers for the pick-and-place task (no learning).
 
 `TactileGrasp` closes the jaw slowly until both DenseTact images show contact
-(energy >= tau), then squeezes a fixed small extra amount: the force a fruit of
-its kind needs against slipping, divided by the fingertip's series stiffness.
-It adapts to every fruit size because the contact decides where the squeeze
-starts. `FixedGrasp` is the same motion with the jaw closed to one width, the
-kind's average fruit width less the same squeeze: what a policy that overfits
-to the average size does (paper Section V-D). It misses or drops small fruit and
-over-squeezes large ones.
+(energy >= tau), then squeezes a small extra amount: the force that holds a fruit
+of the width it just felt against slipping (safety factor 2), divided by the
+fingertip's series stiffness. It adapts to every fruit size because the contact
+decides where the squeeze starts and how much is needed. `FixedGrasp` is the same
+motion with the jaw closed to one width, the kind's average fruit width less the
+average squeeze: what a policy that overfits to the average size does (paper
+Section V-D). It misses or drops small fruit and over-squeezes large ones.
 
 Both read the observation (pose and tactile images) and, for where to reach,
 the fruit's grasp point from `info` (the operator's eyes); neither sees forces.
@@ -61,10 +61,33 @@ class GraspConfig:
     tau: float = TAU
 
 
-def hold_squeeze(catalogue: Catalogue, spec: FruitSpec, safety_factor: float) -> float:
-    """Extra closure per finger (m) past contact that holds the kind's heaviest fruit."""
-    heaviest = max(s.mass[1] for s in spec.sizes.values())
-    force = safety_factor * heaviest * GRAVITY / (2.0 * spec.friction)
+def expected_mass(spec: FruitSpec, width: float) -> float:
+    """Mass a fruit of this kind and width should have, from the catalogue's size classes.
+
+    What an operator knows from experience: a bigger berry is a heavier berry.
+    """
+    aspect = 0.5 * (spec.aspect[0] + spec.aspect[1])
+    points = sorted(
+        (length * aspect, mass)
+        for c in spec.sizes.values()
+        for length, mass in zip(c.length, c.mass, strict=True)
+    )
+    widths, masses = zip(*points, strict=True)
+    return float(np.interp(width, widths, masses))
+
+
+def hold_squeeze(
+    catalogue: Catalogue, spec: FruitSpec, safety_factor: float, width: float | None = None
+) -> float:
+    """Extra closure per finger (m) past contact that holds a fruit of this width.
+
+    Without a width, the heaviest fruit of the kind is assumed.
+    """
+    if width is None:
+        mass = max(s.mass[1] for s in spec.sizes.values())
+    else:
+        mass = expected_mass(spec, width)
+    force = safety_factor * mass * GRAVITY / (2.0 * spec.friction)
     k = series_stiffness(spec.stiffness_n_per_mm, catalogue.sensor.gel_stiffness_n_per_mm)
     return force / (k * 1e3)
 
@@ -82,7 +105,7 @@ class TactileGrasp:
 
     def __init__(self, catalogue: Catalogue, spec: FruitSpec, config: GraspConfig | None = None):
         self.config = config or GraspConfig()
-        self.squeeze = hold_squeeze(catalogue, spec, self.config.safety_factor)
+        self.catalogue, self.spec = catalogue, spec
         self.max_opening = catalogue.gripper.max_opening
 
     def reset(self, obs: dict, info: dict) -> None:
@@ -115,8 +138,9 @@ class TactileGrasp:
     def _close_phase(self, obs: dict, dt: float) -> None:
         """Feel for contact; on contact squeeze `self.squeeze` per finger past it."""
         if self._contact(obs):
-            width_at_contact = (1.0 - obs["pose"][9]) * self.max_opening
-            self.hold_closure = self._closure_for_width(width_at_contact - 2.0 * self.squeeze)
+            width = (1.0 - obs["pose"][9]) * self.max_opening
+            squeeze = hold_squeeze(self.catalogue, self.spec, self.config.safety_factor, width)
+            self.hold_closure = self._closure_for_width(width - 2.0 * squeeze)
             self.phase, self.counter = Phase.SQUEEZE, 0
         elif self.closure >= 1.0:
             self.hold_closure = 1.0
@@ -177,7 +201,10 @@ class FixedGrasp(TactileGrasp):
 
     def __init__(self, catalogue: Catalogue, spec: FruitSpec, config: GraspConfig | None = None):
         super().__init__(catalogue, spec, config)
-        self.fixed_width = average_width(spec) - 2.0 * self.squeeze
+        width = average_width(spec)
+        self.fixed_width = width - 2.0 * hold_squeeze(
+            catalogue, spec, self.config.safety_factor, width
+        )
 
 
 CONTROLLERS = {"scripted": TactileGrasp, "scripted-fixed": FixedGrasp}

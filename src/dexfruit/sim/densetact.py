@@ -43,15 +43,17 @@ class DenseTactConfig:
     noise_std: float = 1.0
     """Camera noise per pixel and channel (grey levels); two unpressed frames then
     give E of about 30 at gain 8."""
-    smoothing_sigmas_mm: tuple[float, ...] = (0.6, 2.0, 5.0)
+    smoothing_sigmas_mm: tuple[float, ...] = (0.6, 1.5, 3.5)
     """Elastomer pyramid: Gaussian scales (mm) over which the gel carries a press."""
-    smoothing_weights: tuple[float, ...] = (0.05, 0.1, 0.85)
+    smoothing_weights: tuple[float, ...] = (0.2, 0.35, 0.45)
     """Share of each pyramid scale in the deformed surface (normalised to sum 1);
     every scale reaches the full press depth at the deepest point."""
     shading_gain: float = 20.0
     """Tilt sensitivity of the reflective coating relative to a Lambertian one;
-    calibrated so a 0.15 mm press of a 15 mm sphere gives E of about 4000."""
-    speckle_shift_mm_per_slope: float = 26.0
+    with the pyramid and the speckle shift, calibrated so a 0.15 mm press of a 15 mm
+    sphere gives E of about 1800 and 0.5 mm about 4800 (the real sensor's light press:
+    ~4000), while the change stays around the contact, where the policy can see it."""
+    speckle_shift_mm_per_slope: float = 18.0
     """Apparent motion of the dot pattern in the image plane (mm) per unit slope
     of the smoothed surface: the gel is dragged outward around a press.
     Calibrated (with `shading_gain`) to the real sensor's E, not measured."""
