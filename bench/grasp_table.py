@@ -24,10 +24,11 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     print(
-        f"| fruit | size | controller | success ({args.episodes} fruit) | drops | hold force N "
+        f"| fruit | size | controller | success ({args.episodes} fruit) | drops | misses "
+        f"| hold force N "
         f"| bruise % after {args.regrasps} regrasps | stiffness % after {args.regrasps} |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for kind, spec in load_catalogue().fruits.items():
         for size in spec.sizes:
             for controller in ("scripted", "scripted-fixed"):
@@ -40,7 +41,8 @@ def main() -> None:
                 )
                 print(
                     f"| {kind} | {size} | {controller} | {fresh['success_rate']:.0%} "
-                    f"| {fresh['drop_rate']:.0%} | {fresh['hold_force_n']:.2f} "
+                    f"| {fresh['drop_rate']:.0%} | {fresh['miss_rate']:.0%} "
+                    f"| {fresh['hold_force_n']:.2f} "
                     f"| {same['bruise_pct']:.2f} | {same['stiffness_pct']:.1f} |",
                     flush=True,
                 )

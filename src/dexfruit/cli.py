@@ -41,7 +41,8 @@ def _print_summary(report: dict) -> None:
     c = report["config"]
     print(
         f"{c['controller']:>15} {c['fruit']}/{c['size']}: success {report['success_rate']:.0%}, "
-        f"drops {report['drop_rate']:.0%}, bruise {report['bruise_pct']:.2f}%, "
+        f"drops {report['drop_rate']:.0%}, misses {report['miss_rate']:.0%}, "
+        f"bruise {report['bruise_pct']:.2f}%, "
         f"stiffness {report['stiffness_pct']:.1f}%, "
         f"hold force {report['hold_force_n']:.2f} N, "
         f"{report['steps_per_second']:.0f} steps/s"
@@ -108,6 +109,18 @@ def _snapshot(args: argparse.Namespace) -> int:
 
     for path in write_snapshots(Path(args.out), fruit=args.fruit, size=args.size, seed=args.seed):
         print(path)
+    return 0
+
+
+def _scan(args: argparse.Namespace) -> int:
+    from dexfruit.sim.scan import ScanConfig, scan_fruit
+
+    config = ScanConfig(frames=args.frames, size=args.image_size)
+    truth = scan_fruit(args.fruit, args.size, args.seed, Path(args.out), args.grasps, config)
+    print(
+        f"{args.frames} frames of a {truth['fruit']['kind']} ({truth['fruit']['size']}) with "
+        f"{truth['bruised_surface_pct']:.2f}% bruised surface written to {args.out}/"
+    )
     return 0
 
 
@@ -187,6 +200,24 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--gain", type=float, default=8.0, help="difference gain (default 8)")
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=_tactile_energy)
+
+    p = sub.add_parser(
+        "scan",
+        help="render a turntable capture of a simulated fruit, with ground truth",
+        description="Render a 360-degree turntable capture of one simulated fruit (fresh, or "
+        "after --grasps over-squeezing grasps): DIR/video.mp4, DIR/images/, a nerfstudio-style "
+        "DIR/transforms.json, and DIR/ground_truth.json with the true bruised surface %% and "
+        "per-frame fruit and bruise masks (DIR/masks/) from the simulator's damage state.",
+    )
+    p.add_argument("--fruit", choices=FRUITS, default="strawberry")
+    p.add_argument("--size", choices=SIZES, default="medium")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--grasps", type=int, default=0,
+                   help="damaging grasps (6 mm per finger past contact) before the scan")
+    p.add_argument("--frames", type=int, default=120, help="frames over the orbit (60-200)")
+    p.add_argument("--image-size", type=int, default=256, help="frame side (px)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.set_defaults(func=_scan)
 
     p = sub.add_parser(
         "snapshot",

@@ -1,7 +1,9 @@
 """Run episodes of a controller in the simulated world and report the paper's metrics.
 
 Metrics (paper Section V): success = fruit moved from the start to the goal
-(independent of damage); drop rate; bruise % = true bruised surface share from
+(independent of damage); drop rate (fell onto the table off the goal); miss rate
+(never lifted off the pedestal: the jaw closed short of it or it slipped out
+at lift-off); bruise % = true bruised surface share from
 the simulator's damage state; % stiffness = probe after / before (Section IV-C).
 With `same_fruit` every episode regrasps one fruit instance, carrying its damage,
 as the paper's protocol does (25-50 trials per fruit).
@@ -104,6 +106,7 @@ def run_rollouts(
                 "episode": ep,
                 "success": info["is_success"],
                 "dropped": info["dropped"],
+                "lifted": info["lifted"],
                 "steps": env.steps,
                 "bruise_pct": 100.0 * info["bruise_fraction"],
                 "stiffness_pct": stiffness_pct(before, after),
@@ -121,6 +124,7 @@ def run_rollouts(
         "config": asdict(config),
         "success_rate": float(np.mean([e["success"] for e in episodes])),
         "drop_rate": float(np.mean([e["dropped"] for e in episodes])),
+        "miss_rate": float(np.mean([not e["lifted"] for e in episodes])),
         "bruise_pct": float(np.mean([e["bruise_pct"] for e in per_fruit])),
         "stiffness_pct": float(np.mean([e["stiffness_pct"] for e in per_fruit])),
         "hold_force_n": float(np.mean([e["hold_force_n"] for e in episodes])),

@@ -20,7 +20,7 @@ from enum import Enum, auto
 
 import numpy as np
 
-from dexfruit.rotations import matrix_to_rot6d
+from dexfruit.rotations import matrix_to_rot6d, rot6d_to_matrix
 from dexfruit.sim.catalogue import Catalogue, FruitSpec
 from dexfruit.sim.env import GOAL_CENTER
 from dexfruit.sim.scene import series_stiffness
@@ -28,6 +28,11 @@ from dexfruit.sim.world import TOP_DOWN
 from dexfruit.tactile import TAU, tactile_energy
 
 GRAVITY = 9.81
+
+
+def obs_rotation(obs: dict) -> np.ndarray:
+    """The tool's rotation matrix (world from tool: its columns are the tool axes)."""
+    return rot6d_to_matrix(obs["pose"][3:9])
 
 
 class Phase(Enum):
@@ -129,15 +134,22 @@ class TactileGrasp:
         self.target = goal.copy() if dist <= step else self.target + delta * step / dist
         return dist <= step
 
-    def _contact(self, obs: dict) -> bool:
-        energies = [
-            tactile_energy(obs[f"tactile_{s}"], obs[f"tactile_{s}_ref"]) for s in ("left", "right")
-        ]
-        return min(energies) >= self.config.tau
+    def _touching(self, obs: dict) -> tuple[bool, bool]:
+        """Which DenseTact (left, right) shows contact: energy >= tau."""
+        return tuple(
+            tactile_energy(obs[f"tactile_{s}"], obs[f"tactile_{s}_ref"]) >= self.config.tau
+            for s in ("left", "right")
+        )
 
     def _close_phase(self, obs: dict, dt: float) -> None:
-        """Feel for contact; on contact squeeze `self.squeeze` per finger past it."""
-        if self._contact(obs):
+        """Feel for contact on both fingers, then squeeze just enough for the width felt.
+
+        When only one finger touches, the wrist follows that finger outwards while the jaw
+        keeps closing, as an operator re-centres on a fruit: the touching finger stays put
+        instead of pushing the fruit against its cradle.
+        """
+        left, right = self._touching(obs)
+        if left and right:
             width = (1.0 - obs["pose"][9]) * self.max_opening
             squeeze = hold_squeeze(self.catalogue, self.spec, self.config.safety_factor, width)
             self.hold_closure = self._closure_for_width(width - 2.0 * squeeze)
@@ -147,6 +159,10 @@ class TactileGrasp:
             self.phase, self.counter = Phase.SQUEEZE, 0  # closed on nothing: a miss
         else:
             self._close_towards(1.0, dt)
+            if left != right:
+                tool_y = obs_rotation(obs)[:, 1]  # the left finger sits on the tool's +y side
+                shift = 0.5 * self.config.close_speed * dt * (1.0 if left else -1.0)
+                self.target = self.target + shift * tool_y
 
     def _close_towards(self, closure: float, dt: float) -> None:
         """Move the jaw command towards `closure` at the feeling speed (no slamming)."""

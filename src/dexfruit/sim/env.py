@@ -102,8 +102,8 @@ class PickPlaceEnv(gym.Env):
         self.steps += 1
         obs = self._observation()
         info = self._info(obs)
-        if info["fruit_height"] > 0.03 + 0.5 * self.instance.length and info["held"]:
-            self.lifted = True
+        if info["held"] and info["fruit_bottom"] > 0.045:  # clear of the cradle (top 35 mm)
+            self.lifted = info["lifted"] = True
         terminated = bool(info["dropped"] or (info["is_success"] and not info["held"]))
         truncated = self.steps >= self.max_steps
         return obs, 0.0 + float(info["is_success"]), terminated, truncated, info
@@ -159,6 +159,7 @@ class PickPlaceEnv(gym.Env):
             "fruit_position": position,
             "grasp_point": w.grasp_point(),
             "fruit_bottom": w.fruit_bottom(),
+            "lifted": self.lifted,
             "fruit_height": float(position[2]),
             "fruit": asdict(self.instance),
         }

@@ -73,21 +73,8 @@ def _scene_spec() -> mujoco.MjSpec:
     return mujoco.MjSpec.from_string(xml)
 
 
-def build_scene(
-    catalogue: Catalogue,
-    spec: FruitSpec,
-    instance: FruitInstance,
-    geometry: FruitGeometry,
-) -> tuple[mujoco.MjModel, SceneHandles]:
-    """Compile the scene with this fruit on the pedestal; returns the model and its handles."""
-    mj = _scene_spec()
-    gripper = catalogue.gripper
-    jaw = mj.actuator("jaw")
-    kp = gripper.servo_stiffness_n_per_mm * 1e3
-    jaw.gainprm[0] = kp
-    jaw.biasprm[1] = -kp
-    jaw.forcerange = [-gripper.max_force_n, gripper.max_force_n]
-
+def add_fruit_assets(mj: mujoco.MjSpec, spec: FruitSpec, geometry: FruitGeometry) -> None:
+    """Add the fruit's texture "fruit_skin", its material and its mesh "fruit" to a spec."""
     height, width = geometry.base_texture.shape[:2]
     mj.add_texture(
         name="fruit_skin",
@@ -114,6 +101,24 @@ def build_scene(
         # surface the tactile images see, at a fraction of a full hull's collision cost.
         maxhullvert=256,
     )
+
+
+def build_scene(
+    catalogue: Catalogue,
+    spec: FruitSpec,
+    instance: FruitInstance,
+    geometry: FruitGeometry,
+) -> tuple[mujoco.MjModel, SceneHandles]:
+    """Compile the scene with this fruit on the pedestal; returns the model and its handles."""
+    mj = _scene_spec()
+    gripper = catalogue.gripper
+    jaw = mj.actuator("jaw")
+    kp = gripper.servo_stiffness_n_per_mm * 1e3
+    jaw.gainprm[0] = kp
+    jaw.biasprm[1] = -kp
+    jaw.forcerange = [-gripper.max_force_n, gripper.max_force_n]
+
+    add_fruit_assets(mj, spec, geometry)
     start_z = CRADLE_TOP - float(geometry.vertices[:, 2].min()) + 0.001
     body = mj.worldbody.add_body(name="fruit", pos=[0.0, 0.0, start_z])
     body.add_freejoint(name="fruit_free")

@@ -1,0 +1,115 @@
+"""The command-line contract: names, keys and error messages users rely on."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from dexfruit.cli import main
+from dexfruit.sim.densetact import DenseTactConfig, DenseTactSensor, sphere_indentation
+
+
+def test_rollout_prints_the_contract_keys(capsys):
+    code = main(
+        [
+            "rollout",
+            "--controller",
+            "scripted",
+            "--fruit",
+            "tomato",
+            "--size",
+            "small",
+            "--episodes",
+            "1",
+            "--seed",
+            "2",
+            "--image-size",
+            "32",
+            "--tactile-size",
+            "48",
+            "--json",
+            "--no-progress",
+        ]
+    )
+    assert code == 0
+    report = json.loads(capsys.readouterr().out)
+    for key in ("success_rate", "drop_rate", "bruise_pct", "stiffness_pct", "steps_per_second"):
+        assert key in report
+    assert report["success_rate"] == 1.0
+
+
+def test_rollout_writes_a_video(tmp_path):
+    video = tmp_path / "ep.gif"
+    code = main(
+        [
+            "rollout",
+            "--fruit",
+            "blackberry",
+            "--size",
+            "medium",
+            "--episodes",
+            "1",
+            "--image-size",
+            "32",
+            "--tactile-size",
+            "32",
+            "--video",
+            str(video),
+            "--no-progress",
+        ]
+    )
+    assert code == 0 and video.stat().st_size > 10_000
+
+
+def test_bad_size_is_a_clear_error(capsys):
+    code = main(["rollout", "--fruit", "tomato", "--size", "large", "--episodes", "1"])
+    assert code == 2
+    assert "tomato has no size 'large'" in capsys.readouterr().err
+
+
+def _write_sensor_images(tmp_path, depth_mm, size=160):
+    sensor = DenseTactSensor(DenseTactConfig(resolution=size), rng=0)
+    ref = sensor.reference_frame()
+    press = sphere_indentation(
+        sensor.geometry, np.array([0, 0, 0.0125 + 0.015 - depth_mm / 1e3]), 0.015
+    )
+    Image.fromarray(ref).save(tmp_path / "ref.png")
+    Image.fromarray(sensor.frame(press)).save(tmp_path / "frame.png")
+
+
+@pytest.mark.parametrize("depth_mm,contact", [(0.0, False), (0.3, True)])
+def test_tactile_energy_detects_contact_on_image_files(tmp_path, depth_mm, contact):
+    _write_sensor_images(tmp_path, depth_mm)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "dexfruit.cli",
+            "tactile",
+            "energy",
+            "--reference",
+            str(tmp_path / "ref.png"),
+            str(tmp_path / "frame.png"),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    result = json.loads(out.stdout)
+    assert result["contact"] is contact and result["tau"] == 500.0
+
+
+def test_tactile_energy_refuses_images_of_different_sizes(tmp_path):
+    Image.fromarray(np.zeros((64, 64, 3), np.uint8)).save(tmp_path / "a.png")
+    Image.fromarray(np.zeros((32, 64, 3), np.uint8)).save(tmp_path / "b.png")
+    with pytest.raises(SystemExit, match="same sensor at the same resolution"):
+        main(["tactile", "energy", "--reference", str(tmp_path / "a.png"), str(tmp_path / "b.png")])
+    (tmp_path / "bad.png").write_bytes(b"not a png")
+    with pytest.raises(SystemExit, match="cannot read image"):
+        main(
+            ["tactile", "energy", "--reference", str(tmp_path / "bad.png"), str(tmp_path / "a.png")]
+        )
