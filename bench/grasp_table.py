@@ -6,6 +6,7 @@ surface % and probe stiffness % after the last). Results are the simulator's
 measurements; paste the printed table into BENCHMARKS.md.
 
     python bench/grasp_table.py [--episodes 5] [--regrasps 10] [--seed 0]
+    python bench/grasp_table.py --controllers expert --episodes 20   # the demonstrator
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--regrasps", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--controllers", default="scripted,scripted-fixed")
     args = parser.parse_args()
     print(
         f"| fruit | size | controller | success ({args.episodes} fruit) | drops | misses "
@@ -31,7 +33,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|")
     for kind, spec in load_catalogue().fruits.items():
         for size in spec.sizes:
-            for controller in ("scripted", "scripted-fixed"):
+            for controller in args.controllers.split(","):
                 fresh = run_rollouts(
                     RolloutConfig(controller, kind, size, args.episodes, args.seed), progress=False
                 )

@@ -80,13 +80,18 @@ def test_out_of_range_action_is_clipped_to_the_workspace(env):
     assert 0.0 <= pose[9] <= 1.0 + 1e-6
 
 
-def test_wrist_follows_targets_no_faster_than_the_speed_limit(env):
+def test_wrist_ramps_up_to_and_never_beyond_the_speed_limit(env):
     obs, _ = env.reset(seed=0)
-    start = obs["pose"][:3]
-    obs, *_ = env.step(hold(env, start + [0.2, 0.0, 0.0]))
-    moved = np.linalg.norm(obs["pose"][:3] - start)
+    target = obs["pose"][:3] + [0.3, 0.0, 0.0]
     limit = env.config.max_linear_speed / env.config.control_hz
-    assert 0.5 * limit < moved <= limit + 0.003
+    moves, last = [], obs["pose"][:3]
+    for _ in range(8):
+        obs, *_ = env.step(hold(env, target))
+        moves.append(np.linalg.norm(obs["pose"][:3] - last))
+        last = obs["pose"][:3]
+    assert moves[0] < 0.5 * limit  # accelerates, no jump
+    assert max(moves) <= limit + 0.003
+    assert moves[-1] > 0.8 * limit
 
 
 def test_no_contact_energy_is_far_below_tau(env):

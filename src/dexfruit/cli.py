@@ -124,6 +124,83 @@ def _scan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _collect(args: argparse.Namespace) -> int:
+    from dexfruit.sim.collect import CollectConfig, collect
+
+    config = CollectConfig(
+        fruit=args.fruit,
+        sizes=tuple(args.size or ()),
+        episodes=args.episodes,
+        seed=args.seed,
+        image_size=args.image_size,
+        tactile_size=args.tactile_size,
+        keep_failed=args.keep_failed,
+    )
+    summary = collect(config, args.out, progress=not args.no_progress)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(
+            f"{summary['episodes']} episodes ({summary['frames']} frames) in {summary['path']}, "
+            f"{summary['bytes_on_disk'] / 1e6:.1f} MB; this run: {summary['attempts']} attempts, "
+            f"expert success {summary['success_rate']:.0%}, "
+            f"{summary['episodes_per_minute']:.1f} episodes/min"
+        )
+    if not summary["complete"]:
+        print("error: gave up before reaching --episodes (too many failed demos)", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _data(args: argparse.Namespace) -> int:
+    from dexfruit.data import StoreError, merge_stores, store_info, validate_store
+
+    try:
+        if args.data_command == "info":
+            info = store_info(args.path)
+            if args.json:
+                print(json.dumps(info, indent=2, default=str))
+            else:
+                print(
+                    f"{args.path}: {info['episodes']} episodes, {info['frames']} frames, "
+                    f"{info['bytes_on_disk'] / 1e6:.1f} MB"
+                )
+                for key, spec in info["keys"].items():
+                    print(f"  data/{key}: {spec['dtype']} {tuple(spec['shape'])}")
+        elif args.data_command == "validate":
+            validate_store(args.path, require_episodes=True)
+            print(f"{args.path}: OK")
+        elif args.data_command == "merge":
+            n = merge_stores(args.inputs, args.out, overwrite=args.overwrite)
+            print(f"merged {n} episodes into {args.out}")
+        elif args.data_command == "import-hdf5":
+            from dexfruit.data import HDF5ImportConfig, HDF5ImportError, import_hdf5
+
+            config = HDF5ImportConfig(
+                size=args.image_size,
+                every=args.every,
+                gripper_units=args.gripper_units,
+                fruit=args.fruit,
+            )
+            try:
+                summary = import_hdf5(
+                    args.directory, args.out, config, progress=not args.no_progress
+                )
+            except HDF5ImportError as err:
+                raise StoreError(str(err)) from err
+            print(json.dumps(summary, indent=2, default=str))
+        elif args.data_command == "view":
+            from dexfruit.data.view import plot_actions, write_episode_video
+
+            print(write_episode_video(args.path, args.episode, args.out))
+            if args.actions_plot:
+                print(plot_actions(args.path, args.actions_plot))
+    except StoreError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="dexfruit",
@@ -142,10 +219,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--controller",
-        choices=("scripted", "scripted-fixed"),
+        choices=("scripted", "scripted-fixed", "expert"),
         default="scripted",
         help="scripted: close until tactile contact, squeeze just enough; "
-        "scripted-fixed: close to one average-fruit width (default: %(default)s)",
+        "scripted-fixed: close to one average-fruit width; expert: the scripted grasp with "
+        "a person's variability, the demonstrator of `dexfruit collect` (default: %(default)s)",
     )
     p.add_argument("--fruit", choices=FRUITS, default="strawberry")
     p.add_argument(
@@ -202,6 +280,68 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=_tactile_energy)
 
     p = sub.add_parser(
+        "collect",
+        help="record expert demonstrations in the simulator into an episode store",
+        description="Record demonstrations of the simulated expert (the tactile grasp with a "
+        "person's variability: start pose, fruit instance and size, speed, aim, squeeze) into "
+        "a crash-safe zarr episode store. Only successful demos are kept unless "
+        "--keep-failed. Re-running with the same --out resumes.",
+    )
+    p.add_argument("--fruit", choices=FRUITS, required=True)
+    p.add_argument(
+        "--size",
+        choices=SIZES,
+        action="append",
+        help="size class to include (repeatable; default: all of the fruit's)",
+    )
+    p.add_argument("--episodes", type=int, default=150, help="episodes to keep")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="store path, e.g. data/strawberry.zarr")
+    p.add_argument("--image-size", type=int, default=96, help="wrist image side (px)")
+    p.add_argument("--tactile-size", type=int, default=96, help="DenseTact image side (px)")
+    p.add_argument(
+        "--keep-failed",
+        action="store_true",
+        help="also keep failed demos (flagged in meta/episode_success)",
+    )
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_collect)
+
+    p = sub.add_parser("data", help="inspect, check, merge, import and view episode stores")
+    dsub = p.add_subparsers(dest="data_command", required=True, metavar="TOOL")
+    d = dsub.add_parser("info", help="episodes, frames, keys and size of a store")
+    d.add_argument("path")
+    d.add_argument("--json", action="store_true")
+    d = dsub.add_parser("validate", help="check a store is complete and consistent")
+    d.add_argument("path")
+    d = dsub.add_parser("merge", help="merge stores with the same schema into a new one")
+    d.add_argument("out")
+    d.add_argument("inputs", nargs="+")
+    d.add_argument("--overwrite", action="store_true")
+    d = dsub.add_parser(
+        "import-hdf5",
+        help="import the paper's HDF5 recordings (episode_N.hdf5) into a store",
+        description="Import real recordings in the paper's format (pose (T,7) xyz + w-first "
+        "quaternion, gripper, LZF images (T,3,H,W) rs_wrist_rgb, dt_left, dt_right): poses "
+        "become 10-D, actions the next commanded pose, images are resized with the policy's "
+        "own resize, tactile references are each sensor's first frame.",
+    )
+    d.add_argument("directory")
+    d.add_argument("out")
+    d.add_argument("--image-size", type=int, default=224)
+    d.add_argument("--every", type=int, default=1, help="keep every n-th step (30 Hz -> 10 Hz: 3)")
+    d.add_argument("--gripper-units", choices=("auto", "xarm", "unit"), default="auto")
+    d.add_argument("--fruit", default=None)
+    d.add_argument("--no-progress", action="store_true")
+    d = dsub.add_parser("view", help="video of one episode (+ a plot of actions across episodes)")
+    d.add_argument("path")
+    d.add_argument("--episode", type=int, default=0)
+    d.add_argument("--out", required=True, help=".mp4 or .gif")
+    d.add_argument("--actions-plot", metavar="PNG", help="also plot all episodes' actions")
+    p.set_defaults(func=_data)
+
+    p = sub.add_parser(
         "scan",
         help="render a turntable capture of a simulated fruit, with ground truth",
         description="Render a 360-degree turntable capture of one simulated fruit (fresh, or "
@@ -212,8 +352,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fruit", choices=FRUITS, default="strawberry")
     p.add_argument("--size", choices=SIZES, default="medium")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--grasps", type=int, default=0,
-                   help="damaging grasps (6 mm per finger past contact) before the scan")
+    p.add_argument(
+        "--grasps",
+        type=int,
+        default=0,
+        help="damaging grasps (6 mm per finger past contact) before the scan",
+    )
     p.add_argument("--frames", type=int, default=120, help="frames over the orbit (60-200)")
     p.add_argument("--image-size", type=int, default=256, help="frame side (px)")
     p.add_argument("--out", required=True, help="output directory")

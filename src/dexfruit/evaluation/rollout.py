@@ -74,6 +74,7 @@ def run_rollouts(
     controller = CONTROLLERS[config.controller](
         env.world.catalogue, env.world.catalogue.fruit(config.fruit)
     )
+    manner_rng = np.random.default_rng([config.seed, 1])  # the demonstrator's variability
     frames: list[np.ndarray] = []
     episodes = []
     steps, step_time = 0, 0.0
@@ -86,7 +87,7 @@ def run_rollouts(
     for ep in bar:
         obs, info = env.reset(seed=config.seed + ep if ep == 0 or not config.same_fruit else None)
         before = env.initial_probe if config.same_fruit else env.probe()
-        controller.reset(obs, info)
+        controller.reset(obs, info, manner_rng)
         hold_forces = []
         while True:
             action = controller.act(obs, 1.0 / env.config.control_hz)

@@ -15,7 +15,7 @@ the fruit's grasp point from `info` (the operator's eyes); neither sees forces.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum, auto
 
 import numpy as np
@@ -66,6 +66,27 @@ class GraspConfig:
     tau: float = TAU
 
 
+@dataclass(frozen=True)
+class Variability:
+    """Per-episode spread of a human demonstrator, so a policy must condition on the fruit.
+
+    The paper's teleoperated demos vary start pose (the env randomises it) and fruit
+    (instance and size); a person also varies speed, aim and squeeze and never moves
+    in perfectly straight lines.
+    """
+
+    speed: tuple[float, float] = (0.08, 0.16)
+    """Range of the wrist speed (m/s), drawn per episode."""
+    safety_factor: tuple[float, float] = (1.8, 2.4)
+    """Range of the squeeze's safety factor, drawn per episode."""
+    aim_error: float = 0.001
+    """Std of the error aiming at the grasp point (m), per axis."""
+    place_scatter: float = 0.015
+    """Half-width of where on the goal square the fruit is set down (m)."""
+    path_noise: float = 0.002
+    """Std of a smooth (first-order, 0.5 s) wobble of the wrist target while moving (m)."""
+
+
 def expected_mass(spec: FruitSpec, width: float) -> float:
     """Mass a fruit of this kind and width should have, from the catalogue's size classes.
 
@@ -108,14 +129,39 @@ class TactileGrasp:
 
     fixed_width: float | None = None
 
-    def __init__(self, catalogue: Catalogue, spec: FruitSpec, config: GraspConfig | None = None):
-        self.config = config or GraspConfig()
+    def __init__(
+        self,
+        catalogue: Catalogue,
+        spec: FruitSpec,
+        config: GraspConfig | None = None,
+        variability: Variability | None = None,
+    ):
+        self.base_config = config or GraspConfig()
+        self.variability = variability
         self.catalogue, self.spec = catalogue, spec
         self.max_opening = catalogue.gripper.max_opening
 
-    def reset(self, obs: dict, info: dict) -> None:
+    def reset(self, obs: dict, info: dict, rng: np.random.Generator | None = None) -> None:
+        """Start an episode; with `variability`, `rng` draws this episode's manner."""
+        self.config = self.base_config
         self.phase = Phase.APPROACH
         self.grasp_point = np.asarray(info["grasp_point"], dtype=np.float64).copy()
+        self.goal = np.array(GOAL_CENTER, dtype=np.float64)
+        self.path_std = 0.0
+        self.wobble = np.zeros(3)
+        v = self.variability
+        if v is not None:
+            if rng is None:
+                raise ValueError("a controller with variability needs an rng in reset()")
+            self.config = replace(
+                self.config,
+                speed=rng.uniform(*v.speed),
+                safety_factor=rng.uniform(*v.safety_factor),
+            )
+            self.grasp_point += rng.normal(0.0, v.aim_error, 3)
+            self.goal += rng.uniform(-v.place_scatter, v.place_scatter, 2)
+            self.path_std = v.path_noise
+            self.rng = rng
         self.target = obs["pose"][:3].copy()
         self.closure = 0.0
         self.counter = 0
@@ -197,30 +243,54 @@ class TactileGrasp:
             if self._move(np.array([*self.grasp_point[:2], self.lift_z]), dt):
                 self.phase = Phase.CARRY
         elif p is Phase.CARRY:
-            if self._move(np.array([*GOAL_CENTER, self.lift_z]), dt):
+            if self._move(np.array([*self.goal, self.lift_z]), dt):
                 self.phase = Phase.PLACE
         elif p is Phase.PLACE:
-            if self._move(np.array([*GOAL_CENTER, self.place_z]), dt):
+            if self._move(np.array([*self.goal, self.place_z]), dt):
                 self.phase, self.counter = Phase.RELEASE, 0
         elif p is Phase.RELEASE:
             self.closure = 0.0
             self.counter += 1
             if self.counter >= c.release_steps:
                 self.phase = Phase.RETREAT
-        elif p is Phase.RETREAT and self._move(np.array([*GOAL_CENTER, self.lift_z]), dt):
+        elif p is Phase.RETREAT and self._move(np.array([*self.goal, self.lift_z]), dt):
             self.phase = Phase.DONE
-        return np.concatenate([self.target, self.rot6d, [self.closure]])
+        return np.concatenate([self.target + self._wobble(dt), self.rot6d, [self.closure]])
+
+    def _wobble(self, dt: float) -> np.ndarray:
+        """Smooth path noise while the wrist travels in free space; none near the cradle."""
+        if self.path_std == 0.0:
+            return np.zeros(3)
+        if self.phase not in (Phase.APPROACH, Phase.CARRY, Phase.RETREAT):
+            self.wobble = np.zeros(3)  # restart from zero: a jump would knock the fruit
+            return self.wobble
+        keep = np.exp(-dt / 0.5)
+        self.wobble = keep * self.wobble + np.sqrt(1 - keep**2) * self.rng.normal(
+            0.0, self.path_std, 3
+        )
+        return self.wobble
 
 
 class FixedGrasp(TactileGrasp):
     """The same pick and place with the jaw closed to one average-fruit width."""
 
-    def __init__(self, catalogue: Catalogue, spec: FruitSpec, config: GraspConfig | None = None):
-        super().__init__(catalogue, spec, config)
+    def __init__(
+        self,
+        catalogue: Catalogue,
+        spec: FruitSpec,
+        config: GraspConfig | None = None,
+        variability: Variability | None = None,
+    ):
+        super().__init__(catalogue, spec, config, variability)
         width = average_width(spec)
         self.fixed_width = width - 2.0 * hold_squeeze(
-            catalogue, spec, self.config.safety_factor, width
+            catalogue, spec, self.base_config.safety_factor, width
         )
 
 
-CONTROLLERS = {"scripted": TactileGrasp, "scripted-fixed": FixedGrasp}
+def expert(catalogue: Catalogue, spec: FruitSpec) -> TactileGrasp:
+    """The demonstrator: the tactile grasp with a person's episode-to-episode spread."""
+    return TactileGrasp(catalogue, spec, variability=Variability())
+
+
+CONTROLLERS = {"scripted": TactileGrasp, "scripted-fixed": FixedGrasp, "expert": expert}

@@ -62,6 +62,8 @@ class WorldConfig:
     """Policy / controller rate (paper: ~10 Hz)."""
     max_linear_speed: float = 0.25
     """Fastest the wrist follows its target (m/s), like the arm's trajectory limit."""
+    max_linear_accel: float = 1.5
+    """Wrist acceleration limit (m/s^2): speed ramps instead of jumping."""
     max_angular_speed: float = 2.0
     """Fastest the wrist turns towards its target (rad/s)."""
     damage_every: int = 10
@@ -138,6 +140,7 @@ class FruitWorld:
         d.qpos[hand_qpos + 3 : hand_qpos + 7] = quat
         d.mocap_pos[h.wrist_mocap] = start
         d.mocap_quat[h.wrist_mocap] = quat
+        self._wrist_velocity = np.zeros(3)
         d.ctrl[h.jaw_actuator] = 0.0
         mujoco.mj_forward(m, d)
         for _ in range(int(0.4 / self.dt)):  # let the fruit settle into the cradle
@@ -154,11 +157,6 @@ class FruitWorld:
         m, d, h = self.model, self.data, self.handles
         period = self.substeps * self.dt
         start_pos = d.mocap_pos[h.wrist_mocap].copy()
-        delta = position - start_pos
-        max_move = self.config.max_linear_speed * period
-        dist = float(np.linalg.norm(delta))
-        if dist > max_move:
-            delta *= max_move / dist
         start_quat = d.mocap_quat[h.wrist_mocap].copy()
         target_quat = np.zeros(4)
         mujoco.mju_mat2Quat(target_quat, np.ascontiguousarray(rotation).ravel())
@@ -172,7 +170,7 @@ class FruitWorld:
         # is the simulator's hot path).
         n = self.substeps
         fractions = np.arange(1, n + 1) / n
-        positions = start_pos + fractions[:, None] * delta
+        positions = self._wrist_path(start_pos, position, fractions, period)
         quats = np.repeat(start_quat[None], n, axis=0)
         if angle > 0.0:
             for k in range(n):
@@ -199,6 +197,34 @@ class FruitWorld:
         self._update_pair_stiffness()
         if self._touches_table_off_goal():
             self.dropped = True
+
+    def _wrist_path(
+        self, start: np.ndarray, target: np.ndarray, fractions: np.ndarray, period: float
+    ) -> np.ndarray:
+        """Substep positions towards the target under the arm's speed and acceleration limits.
+
+        A trapezoidal follower, as an arm's online trajectory generator: the speed ramps
+        up and down at `max_linear_accel` (no jerk that would shake a fruit loose), is
+        capped at `max_linear_speed` and at what still stops at the target.
+        """
+        c = self.config
+        delta = target - start
+        dist = float(np.linalg.norm(delta))
+        v_prev = self._wrist_velocity
+        speed = min(c.max_linear_speed, np.sqrt(2.0 * c.max_linear_accel * dist))
+        v_goal = delta * (speed / dist) if dist > 1e-9 else np.zeros(3)
+        dv = v_goal - v_prev
+        max_dv = c.max_linear_accel * period
+        if np.linalg.norm(dv) > max_dv:
+            dv *= max_dv / np.linalg.norm(dv)
+        v_new = v_prev + dv
+        velocities = v_prev + fractions[:, None] * dv
+        positions = start + np.cumsum(velocities, axis=0) * (period / len(fractions))
+        if np.linalg.norm(positions[-1] - start) >= dist:  # arrives within this period
+            positions = start + np.minimum(fractions, 1.0)[:, None] * delta
+            v_new = np.zeros(3)
+        self._wrist_velocity = v_new
+        return positions
 
     def _fruit_frame(self) -> tuple[np.ndarray, np.ndarray]:
         h = self.handles

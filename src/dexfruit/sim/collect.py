@@ -1,0 +1,162 @@
+"""Record expert demonstrations in the simulator into an episode store.
+
+The demonstrator is the tactile grasp with a person's variability
+(`controllers.expert`); every episode draws its fruit instance and size class
+(mixed by default), start pose, speed, aim and squeeze. Each step records what a
+policy will see (wrist and tactile images, the measured pose) and what the expert
+commanded (the 10-D action), plus contact force, bruise fraction and success.
+
+Episodes are written only when finished, through the store's crash-safe append, so
+a killed run keeps every finished episode; running the same command again resumes
+after the last stored episode's seed.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from dexfruit.data.store import EpisodeStore, KeySpec, StoreConfig, store_info
+from dexfruit.sim.controllers import expert
+from dexfruit.sim.env import PickPlaceEnv
+
+EXTRA_KEYS = {
+    "contact_force": KeySpec("float32", (2,)),
+    "bruise_fraction": KeySpec("float32", ()),
+    "is_success": KeySpec("bool", ()),
+}
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    fruit: str = "strawberry"
+    sizes: tuple[str, ...] = ()
+    """Size classes to draw from (uniformly); empty = all of the kind's classes."""
+    episodes: int = 150
+    """Episodes to keep (successful ones unless keep_failed)."""
+    seed: int = 0
+    image_size: int = 96
+    tactile_size: int = 96
+    keep_failed: bool = False
+    """Also store failed demonstrations (flagged in meta/episode_success)."""
+    max_steps: int = 200
+    max_attempts_factor: float = 2.0
+    """Give up after this many attempts per requested episode."""
+
+
+def _record_episode(env: PickPlaceEnv, controller, seed: int, size: str, rng):
+    obs, info = env.reset(seed=seed, options={"size": size})
+    controller.reset(obs, info, rng)
+    references = {k: obs[f"{k}_ref"] for k in ("tactile_left", "tactile_right")}
+    steps: dict[str, list] = {
+        k: [] for k in ("wrist_rgb", "tactile_left", "tactile_right", "pose", "action", *EXTRA_KEYS)
+    }
+    while True:
+        action = controller.act(obs, 1.0 / env.config.control_hz)
+        for key in ("wrist_rgb", "tactile_left", "tactile_right", "pose"):
+            steps[key].append(obs[key])
+        steps["action"].append(action)
+        obs, _, terminated, truncated, info = env.step(action)
+        steps["contact_force"].append(info["contact_force"])
+        steps["bruise_fraction"].append(info["bruise_fraction"])
+        steps["is_success"].append(info["is_success"])
+        if terminated or truncated:
+            break
+    episode = {k: np.asarray(v) for k, v in steps.items()}
+    for key in ("pose", "action", "contact_force", "bruise_fraction"):
+        episode[key] = episode[key].astype(np.float32)
+    record = {
+        "success": bool(info["is_success"]),
+        "seed": seed,
+        "fruit": info["fruit"],
+        "bruise_pct": 100.0 * info["bruise_fraction"],
+        "dropped": bool(info["dropped"]),
+        "steps": len(episode["pose"]),
+    }
+    return episode, references, record
+
+
+def collect(config: CollectConfig, out: str | Path, progress: bool = True) -> dict:
+    """Collect demonstrations into `out` (created, or resumed if it exists)."""
+    env = PickPlaceEnv(
+        fruit=config.fruit,
+        size=(config.sizes or ("medium",))[0],
+        max_steps=config.max_steps,
+        image_size=config.image_size,
+        tactile_size=config.tactile_size,
+    )
+    spec = env.world.catalogue.fruit(config.fruit)
+    sizes = config.sizes or tuple(spec.sizes)
+    for size in sizes:
+        spec.size_class(size)
+    out = Path(out)
+    if out.exists():
+        store = EpisodeStore.open(out, mode="a")
+        attrs = store.attrs
+        if attrs.get("fruit") != config.fruit or store.schema["wrist_rgb"].shape[0] != (
+            config.image_size
+        ):
+            store.close()
+            raise ValueError(
+                f"{out} holds {attrs.get('fruit')} episodes at "
+                f"{store.schema['wrist_rgb'].shape[0]} px; choose another --out to collect "
+                f"{config.fruit} at {config.image_size} px"
+            )
+        seeds = store.episode_seed
+        attempts_done = int(seeds.max() - config.seed + 1) if len(seeds) else 0
+    else:
+        store_config = StoreConfig(
+            image_size=config.image_size,
+            tactile_size=config.tactile_size,
+            control_hz=env.config.control_hz,
+            source="sim",
+            fruit=config.fruit,
+            sizes=sizes,
+            extra_keys=EXTRA_KEYS,
+            attrs={"collect": asdict(config), "world": asdict(env.config)},
+        )
+        store = EpisodeStore.create(out, store_config)
+        attempts_done = 0
+    controller = expert(env.world.catalogue, spec)
+    max_attempts = int(np.ceil(config.episodes * config.max_attempts_factor))
+    kept = store.n_episodes
+    attempts, successes, started = attempts_done, 0, time.perf_counter()
+    bar = tqdm(
+        total=config.episodes,
+        initial=min(kept, config.episodes),
+        desc="collect",
+        unit="ep",
+        disable=not progress,
+    )
+    while kept < config.episodes and attempts < max_attempts:
+        seed = config.seed + attempts
+        rng = np.random.default_rng([seed, 7])
+        size = sizes[int(rng.integers(len(sizes)))]
+        episode, references, record = _record_episode(env, controller, seed, size, rng)
+        attempts += 1
+        successes += record["success"]
+        if record["success"] or config.keep_failed:
+            store.append_episode(episode, references, record)
+            kept += 1
+            bar.update(1)
+        bar.set_postfix(success=f"{successes / max(attempts - attempts_done, 1):.0%}")
+    bar.close()
+    store.close()
+    env.close()
+    elapsed = time.perf_counter() - started
+    info = store_info(out)
+    new_attempts = attempts - attempts_done
+    return {
+        "episodes": info["episodes"],
+        "frames": info["frames"],
+        "attempts": new_attempts,
+        "success_rate": successes / new_attempts if new_attempts else float("nan"),
+        "bytes_on_disk": info["bytes_on_disk"],
+        "episodes_per_minute": 60.0 * new_attempts / elapsed if elapsed > 0 else 0.0,
+        "path": str(out),
+        "complete": kept >= config.episodes,
+    }
