@@ -27,6 +27,9 @@ lint: setup
 bench: setup
 	$(VENV)/bin/python bench/env_speed.py
 	$(VENV)/bin/python bench/tactile_synthesis.py
+	$(VENV)/bin/python bench/data_loading.py
+	$(VENV)/bin/python bench/grasp_table.py
+	$(VENV)/bin/python bench/grasp_table.py --controllers expert --episodes 20 --regrasps 0
 
 clean:
 	rm -rf outputs .pytest_cache .ruff_cache

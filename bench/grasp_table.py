@@ -27,24 +27,26 @@ def main() -> None:
     args = parser.parse_args()
     print(
         f"| fruit | size | controller | success ({args.episodes} fruit) | drops | misses "
-        f"| hold force N "
+        f"| hold force N | bruise % per fruit "
         f"| bruise % after {args.regrasps} regrasps | stiffness % after {args.regrasps} |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for kind, spec in load_catalogue().fruits.items():
         for size in spec.sizes:
             for controller in args.controllers.split(","):
                 fresh = run_rollouts(
                     RolloutConfig(controller, kind, size, args.episodes, args.seed), progress=False
                 )
-                same = run_rollouts(
-                    RolloutConfig(controller, kind, size, args.regrasps, args.seed, True),
-                    progress=False,
-                )
+                same = {"bruise_pct": float("nan"), "stiffness_pct": float("nan")}
+                if args.regrasps:
+                    same = run_rollouts(
+                        RolloutConfig(controller, kind, size, args.regrasps, args.seed, True),
+                        progress=False,
+                    )
                 print(
                     f"| {kind} | {size} | {controller} | {fresh['success_rate']:.0%} "
                     f"| {fresh['drop_rate']:.0%} | {fresh['miss_rate']:.0%} "
-                    f"| {fresh['hold_force_n']:.2f} "
+                    f"| {fresh['hold_force_n']:.2f} | {fresh['bruise_pct']:.2f} "
                     f"| {same['bruise_pct']:.2f} | {same['stiffness_pct']:.1f} |",
                     flush=True,
                 )

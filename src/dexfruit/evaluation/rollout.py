@@ -61,6 +61,8 @@ def run_rollouts(
     progress: bool = True,
 ) -> dict:
     """Run the episodes; returns the metrics as a JSON-ready dict."""
+    if config.episodes < 1:
+        raise ValueError(f"episodes must be at least 1, got {config.episodes}")
     if config.controller not in CONTROLLERS:
         raise ValueError(f"unknown controller {config.controller!r}; choose {sorted(CONTROLLERS)}")
     env = PickPlaceEnv(
