@@ -26,6 +26,8 @@ def _rollout(args: argparse.Namespace) -> int:
         image_size=args.image_size,
         tactile_size=args.tactile_size,
         max_steps=args.max_steps,
+        checkpoint=args.checkpoint,
+        latency_steps=args.latency_steps,
     )
     report = run_rollouts(config, video_path=args.video, progress=not args.no_progress)
     if not args.episodes_detail:
@@ -39,8 +41,9 @@ def _rollout(args: argparse.Namespace) -> int:
 
 def _print_summary(report: dict) -> None:
     c = report["config"]
+    name = "policy" if c.get("checkpoint") else c["controller"]
     print(
-        f"{c['controller']:>15} {c['fruit']}/{c['size']}: success {report['success_rate']:.0%}, "
+        f"{name:>15} {c['fruit']}/{c['size']}: success {report['success_rate']:.0%}, "
         f"drops {report['drop_rate']:.0%}, misses {report['miss_rate']:.0%}, "
         f"bruise {report['bruise_pct']:.2f}%, "
         f"stiffness {report['stiffness_pct']:.1f}%, "
@@ -122,6 +125,12 @@ def _scan(args: argparse.Namespace) -> int:
         f"{truth['bruised_surface_pct']:.2f}% bruised surface written to {args.out}/"
     )
     return 0
+
+
+def _train(args: argparse.Namespace) -> int:
+    from dexfruit.policy.train import run_from_args
+
+    return run_from_args(args)
 
 
 def _collect(args: argparse.Namespace) -> int:
@@ -225,6 +234,19 @@ def build_parser() -> argparse.ArgumentParser:
         "scripted-fixed: close to one average-fruit width; expert: the scripted grasp with "
         "a person's variability, the demonstrator of `dexfruit collect` (default: %(default)s)",
     )
+    p.add_argument(
+        "--checkpoint",
+        metavar="RUN_DIR",
+        help="run a trained policy (a `dexfruit train` run directory or checkpoint) "
+        "instead of a scripted controller",
+    )
+    p.add_argument(
+        "--latency-steps",
+        type=int,
+        default=0,
+        help="with --checkpoint: drop this many actions at the start of each chunk "
+        "(the paper's execution-latency rule)",
+    )
     p.add_argument("--fruit", choices=FRUITS, default="strawberry")
     p.add_argument(
         "--size",
@@ -278,6 +300,20 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--gain", type=float, default=8.0, help="difference gain (default 8)")
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=_tactile_energy)
+
+    from dexfruit.policy.config import add_arguments as add_train_arguments
+
+    p = sub.add_parser(
+        "train",
+        help="train a tactile diffusion policy on an episode store",
+        description="Train a diffusion policy (variants: vision, touch, vision_touch, dexfruit = "
+        "the paper's vision/touch switch) on an episode store. Profiles: cpu (small, this "
+        "machine) and paper (the paper's settings, for GPUs; multi-GPU: `accelerate launch -m "
+        "dexfruit.policy.train ...`). Logs to RUN_DIR/metrics.csv and RUN_DIR/tb (TensorBoard); "
+        "checkpoints in RUN_DIR/checkpoints; --resume continues.",
+    )
+    add_train_arguments(p)
+    p.set_defaults(func=_train)
 
     p = sub.add_parser(
         "collect",

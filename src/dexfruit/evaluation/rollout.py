@@ -35,6 +35,24 @@ class RolloutConfig:
     image_size: int = 96
     tactile_size: int = 96
     max_steps: int = 200
+    checkpoint: str | None = None
+    """A trained policy's run directory or checkpoint; replaces `controller`."""
+    latency_steps: int = 0
+    """Actions dropped at the start of each predicted chunk (the paper's latency rule)."""
+
+
+def make_controller(config: RolloutConfig, catalogue, spec):
+    """The scripted controller named in the config, or the policy of its checkpoint."""
+    if config.checkpoint is None:
+        if config.controller not in CONTROLLERS:
+            raise ValueError(
+                f"unknown controller {config.controller!r}; choose {sorted(CONTROLLERS)}"
+            )
+        return CONTROLLERS[config.controller](catalogue, spec)
+    from dexfruit.evaluation.policy_controller import PolicyController
+    from dexfruit.policy import Policy
+
+    return PolicyController(Policy.load(config.checkpoint, seed=config.seed), config.latency_steps)
 
 
 def video_frame(obs: dict) -> np.ndarray:
@@ -63,8 +81,6 @@ def run_rollouts(
     """Run the episodes; returns the metrics as a JSON-ready dict."""
     if config.episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {config.episodes}")
-    if config.controller not in CONTROLLERS:
-        raise ValueError(f"unknown controller {config.controller!r}; choose {sorted(CONTROLLERS)}")
     env = PickPlaceEnv(
         fruit=config.fruit,
         size=config.size,
@@ -73,8 +89,8 @@ def run_rollouts(
         image_size=config.image_size,
         tactile_size=config.tactile_size,
     )
-    controller = CONTROLLERS[config.controller](
-        env.world.catalogue, env.world.catalogue.fruit(config.fruit)
+    controller = make_controller(
+        config, env.world.catalogue, env.world.catalogue.fruit(config.fruit)
     )
     manner_rng = np.random.default_rng([config.seed, 1])  # the demonstrator's variability
     frames: list[np.ndarray] = []

@@ -1,0 +1,47 @@
+"""Run a trained policy in the simulated world, the way the paper's robot loop does.
+
+Each chunk: the policy sees the last `n_obs_steps` observations and predicts a
+chunk of actions; `n_action_steps` of them are executed at the control rate before
+the next prediction (receding horizon, Diffusion Policy style). With
+`latency_steps` > 0 the first actions of each chunk are dropped, as the paper's
+loop drops actions already due by the time inference finishes (0.25 s latency at
+10 Hz: 2-3 steps).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+
+class PolicyController:
+    """Adapter from a `Policy` (predict on an observation history) to the controller API."""
+
+    def __init__(self, policy, latency_steps: int = 0):
+        n_action = policy.config.n_action_steps
+        if not 0 <= latency_steps < n_action:
+            raise ValueError(
+                f"latency_steps must be in [0, {n_action - 1}] for chunks of {n_action} actions"
+            )
+        self.policy = policy
+        self.latency_steps = latency_steps
+
+    def reset(self, obs: dict, info: dict, rng: np.random.Generator | None = None) -> None:
+        del info, rng  # a policy sees only observations
+        self.policy.reset()
+        self.history: deque = deque(
+            [obs] * self.policy.config.n_obs_steps, maxlen=self.policy.config.n_obs_steps
+        )
+        self.queue: list[np.ndarray] = []
+        self.first = True
+
+    def act(self, obs: dict, dt: float = 0.1) -> np.ndarray:
+        del dt
+        if not self.first:
+            self.history.append(obs)
+        self.first = False
+        if not self.queue:
+            chunk = np.asarray(self.policy.predict(list(self.history)), dtype=np.float64)
+            self.queue = list(chunk[self.latency_steps :])
+        return self.queue.pop(0)

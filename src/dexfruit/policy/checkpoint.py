@@ -1,0 +1,140 @@
+"""Checkpoint directories: safetensors weights, the full config, normalizer stats, fingerprint.
+
+Layout of one checkpoint directory::
+
+    model.safetensors   training weights          ema.safetensors   EMA weights (inference)
+    config.json         the full PolicyConfig     normalizer.json   pose/action min/max
+    meta.json           variant, epoch, step, data fingerprint
+    train_state.pt      optimizer, LR schedule, RNG (only what `--resume` needs)
+
+Every checkpoint is written to a temporary directory and renamed into place; ``last`` is a
+symlink swapped atomically with `os.replace`, so it always names a complete checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from dexfruit.policy.config import PolicyConfig
+from dexfruit.policy.model import DiffusionPolicy
+
+LAST = "last"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, incomplete, or does not fit the requested use."""
+
+
+def _state(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.detach().contiguous().cpu() for k, v in module.state_dict().items()}
+
+
+def save_checkpoint(
+    directory: str | Path,
+    name: str,
+    model: DiffusionPolicy,
+    ema: DiffusionPolicy | None,
+    fingerprint: dict[str, Any],
+    meta: dict[str, Any] | None = None,
+    train_state: dict[str, Any] | None = None,
+) -> Path:
+    """Write checkpoint ``directory/name`` atomically and point ``directory/last`` at it."""
+    root = Path(directory)
+    root.mkdir(parents=True, exist_ok=True)
+    final = root / name
+    tmp = root / f".{name}.tmp-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    save_file(_state(model), tmp / "model.safetensors")
+    if ema is not None:
+        save_file(_state(ema), tmp / "ema.safetensors")
+    model.config.save(tmp / "config.json")
+    normalizer = {
+        "pose": model.pose_normalizer.stats(),
+        "action": model.action_normalizer.stats(),
+    }
+    (tmp / "normalizer.json").write_text(json.dumps(normalizer, indent=2) + "\n")
+    record = {"variant": model.config.variant, "fingerprint": fingerprint, **(meta or {})}
+    (tmp / "meta.json").write_text(json.dumps(record, indent=2) + "\n")
+    if train_state is not None:
+        torch.save(train_state, tmp / "train_state.pt")
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    link = root / f".{LAST}.tmp-{os.getpid()}"
+    link.unlink(missing_ok=True)
+    link.symlink_to(name)
+    os.replace(link, root / LAST)
+    return final
+
+
+def read_meta(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if not (path / "meta.json").is_file() or not (path / "model.safetensors").is_file():
+        raise CheckpointError(f"{path} is not a complete policy checkpoint")
+    return json.loads((path / "meta.json").read_text())
+
+
+def resolve_checkpoint(path: str | Path) -> Path:
+    """A checkpoint directory itself, or a training run's ``checkpoints/last``."""
+    path = Path(path)
+    last = path / "checkpoints" / "last"
+    if not (path / "meta.json").is_file() and last.exists():
+        return last.resolve()
+    return path
+
+
+def load_model(
+    path: str | Path, variant: str | None = None, weights: str = "ema"
+) -> tuple[DiffusionPolicy, dict[str, Any]]:
+    """Build the model from ``config.json`` and load ``weights`` ("ema" or "model").
+
+    `path` may be a run directory (its last checkpoint is used). Refuses a checkpoint of
+    another variant than ``variant`` (when given).
+    """
+    path = resolve_checkpoint(path)
+    meta = read_meta(path)
+    config = PolicyConfig.load(path / "config.json")
+    if variant is not None and config.variant != variant:
+        raise CheckpointError(
+            f"{path} holds a {config.variant!r} policy, not the requested {variant!r}"
+        )
+    model = DiffusionPolicy(config)
+    file = path / f"{weights}.safetensors"
+    if weights == "ema" and not file.is_file():
+        file = path / "model.safetensors"
+    model.load_state_dict(load_file(file))
+    return model, meta
+
+
+def load_train_state(path: str | Path) -> dict[str, Any]:
+    file = Path(path) / "train_state.pt"
+    if not file.is_file():
+        raise CheckpointError(f"{path} has no train_state.pt; it cannot be resumed")
+    return torch.load(file, weights_only=True)
+
+
+def check_fingerprint(fingerprint: dict[str, Any], keys: dict[str, dict[str, Any]]) -> None:
+    """Fail clearly when observation/data ``keys`` ({key: {dtype, shape}}) differ from training."""
+    expected = fingerprint["keys"]
+    problems = []
+    for key, spec in expected.items():
+        if key == "action":
+            continue
+        if key not in keys:
+            problems.append(f"{key}: missing")
+        elif list(keys[key]["shape"]) != list(spec["shape"]) or keys[key]["dtype"] != spec["dtype"]:
+            problems.append(f"{key}: {keys[key]} but trained on {spec}")
+    if problems:
+        raise CheckpointError(
+            "observations do not match the data the policy was trained on "
+            f"({fingerprint['store_path']}): " + "; ".join(problems)
+        )

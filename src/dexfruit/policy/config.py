@@ -1,0 +1,223 @@
+"""The one typed configuration of a DexFruit diffusion policy, saved with every checkpoint.
+
+Two profiles: `paper` reproduces the paper's code (Section IV-A and the authors' UMI
+fork: resnet34 wrist + resnet18 tactile at 224 px, U-Net [256, 512, 1024], DDIM 50/16);
+`cpu` is a small model that trains on ~50-100 demonstrations in minutes on a laptop CPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from dexfruit.rotations import POSE_DIM
+from dexfruit.tactile import GAIN, TAU
+
+Variant = Literal["vision", "touch", "vision_touch", "dexfruit"]
+Gate = Literal["image", "features", "learned"]
+VARIANTS: tuple[str, ...] = ("vision", "touch", "vision_touch", "dexfruit")
+GATES: tuple[str, ...] = ("image", "features", "learned")
+N_TACTILE = 2
+"""Sensors per gripper (left, right); one shared encoder sees both."""
+
+
+@dataclass
+class PolicyConfig:
+    """Everything that defines a policy, its training run and its preprocessing."""
+
+    variant: Variant = "dexfruit"
+    """Which observations condition the policy: wrist only, tactile only, both, or both
+    with the vision switch (the paper's method)."""
+    gate: Gate = "image"
+    """dexfruit only. "image": wrist image blanked before normalisation at steps in contact
+    (the paper); "features": wrist features zeroed instead; "learned": a small network on
+    the contact energies scales the wrist features (the paper's future work)."""
+    profile: str = "paper"
+    """Name of the profile the config was built from (informational)."""
+
+    # -- observations ---------------------------------------------------------------
+    image_size: int = 224
+    """Side (px) every image is resized to by `preprocess.preprocess_frames`."""
+    n_obs_steps: int = 2
+    horizon: int = 16
+    n_action_steps: int = 8
+    tactile_gain: float = GAIN
+    """Gain on the grey-level difference image (dexfruit.tactile)."""
+    tau: float = TAU
+    """Contact threshold on dexfruit.tactile's energy, normalised to 224x224 pixels so it
+    holds at any resolution (resolution-independent: mean(g^2) >= tau / 50176)."""
+
+    # -- encoders ---------------------------------------------------------------------
+    wrist_encoder: str = "resnet34"
+    """timm model name (never pretrained)."""
+    tactile_encoder: str = "resnet18"
+    """timm model name; one network shared by both sensors."""
+    encoder_width: int = 64
+    """Channels of the first ResNet stage (64 = standard; stages double it)."""
+    feature_dim: int = 512
+    """Per-frame feature size from 8-head attention pooling of the stride-32 map."""
+    pool_heads: int = 8
+
+    # -- noise network ------------------------------------------------------------------
+    down_dims: tuple[int, ...] = (256, 512, 1024)
+    kernel_size: int = 5
+    n_groups: int = 8
+    step_embed_dim: int = 128
+
+    # -- diffusion ------------------------------------------------------------------------
+    num_train_timesteps: int = 50
+    num_inference_steps: int = 16
+    beta_schedule: str = "squaredcos_cap_v2"
+    clip_sample: bool = True
+    set_alpha_to_one: bool = True
+    prediction_type: str = "epsilon"
+    input_perturbation: float = 0.1
+    """Extra noise on the training noise target's input (Ning et al. 2023), as the paper."""
+
+    # -- optimisation -------------------------------------------------------------------
+    lr: float = 3e-4
+    betas: tuple[float, float] = (0.95, 0.999)
+    weight_decay: float = 1e-6
+    warmup_steps: int = 2000
+    batch_size: int = 128
+    epochs: int = 1000
+    seed: int = 42
+    ema_power: float = 0.75
+    ema_inv_gamma: float = 1.0
+    ema_max_decay: float = 0.9999
+    val_ratio: float = 0.1
+    num_workers: int = 0
+    checkpoint_every: int = 50
+    """Epochs between numbered checkpoints (`last` is written every epoch)."""
+    val_every: int = 1
+
+    # -- augmentation (training only) -------------------------------------------------
+    augment: bool = True
+    crop_ratio: float = 0.95
+    rotation_deg: float = 5.0
+    color_jitter: tuple[float, float, float, float] = (0.3, 0.4, 0.5, 0.08)
+    """Brightness, contrast, saturation, hue; wrist image only."""
+
+    extra: dict[str, Any] = field(default_factory=dict)
+    """Free-form notes (e.g. the command that made the run); never read by the code."""
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
+        if self.gate not in GATES:
+            raise ValueError(f"gate must be one of {GATES}, got {self.gate!r}")
+        if not 1 <= self.n_obs_steps <= self.horizon or self.n_action_steps < 1:
+            raise ValueError("need 1 <= n_obs_steps <= horizon and n_action_steps >= 1")
+        if self.n_obs_steps - 1 + self.n_action_steps > self.horizon:
+            raise ValueError("n_obs_steps - 1 + n_action_steps must fit in the horizon")
+        if self.horizon % (2 ** (len(self.down_dims) - 1)):
+            raise ValueError("horizon must be divisible by 2**(len(down_dims) - 1)")
+        if self.image_size % 32:
+            raise ValueError("image_size must be a multiple of 32 (stride-32 feature map)")
+        self.down_dims = tuple(int(d) for d in self.down_dims)
+        self.betas = (float(self.betas[0]), float(self.betas[1]))
+        self.color_jitter = tuple(float(v) for v in self.color_jitter)  # type: ignore[assignment]
+
+    # -- derived --------------------------------------------------------------------------
+    @property
+    def uses_wrist(self) -> bool:
+        return self.variant != "touch"
+
+    @property
+    def uses_tactile(self) -> bool:
+        return self.variant != "vision"
+
+    @property
+    def gated(self) -> str | None:
+        """The gate in force, or None for variants without the vision switch."""
+        return self.gate if self.variant == "dexfruit" else None
+
+    @property
+    def global_cond_dim(self) -> int:
+        """Wrist feats per obs step + pose per obs step + tactile feats per sensor and step."""
+        dim = self.n_obs_steps * POSE_DIM
+        if self.uses_wrist:
+            dim += self.n_obs_steps * self.feature_dim
+        if self.uses_tactile:
+            dim += self.n_obs_steps * N_TACTILE * self.feature_dim
+        return dim
+
+    # -- serialisation -----------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, record: dict[str, Any]) -> PolicyConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(record) - names)
+        if unknown:
+            raise ValueError(f"unknown PolicyConfig fields {unknown}")
+        return cls(**record)
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+    @classmethod
+    def load(cls, path: str | Path) -> PolicyConfig:
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+
+def paper_config(**overrides: Any) -> PolicyConfig:
+    """The paper's settings (224 px, batch 128, 1000 epochs, 2000 warm-up steps)."""
+    return PolicyConfig(**({"profile": "paper"} | overrides))
+
+
+def cpu_config(**overrides: Any) -> PolicyConfig:
+    """A small model for a 2-core CPU: 64 px, narrow ResNet-10t encoders, 64-D features.
+
+    ~1.6 s per batch of 32 on one core of the dev machine, so 4 epochs of 50-100
+    demonstrations take roughly 10-20 minutes (docs/policy.md); train longer for quality.
+    """
+    settings: dict[str, Any] = {
+        "profile": "cpu",
+        "image_size": 64,
+        "wrist_encoder": "resnet10t",
+        "tactile_encoder": "resnet10t",
+        "encoder_width": 8,
+        "feature_dim": 64,
+        "pool_heads": 4,
+        "down_dims": (64, 128, 256),
+        "num_inference_steps": 8,
+        "batch_size": 32,
+        "warmup_steps": 100,
+        "epochs": 4,
+        "checkpoint_every": 2,
+    }
+    return PolicyConfig(**(settings | overrides))
+
+
+PROFILES = {"paper": paper_config, "cpu": cpu_config}
+
+
+def make_config(profile: str = "cpu", **overrides: Any) -> PolicyConfig:
+    """Config of a named profile with field overrides (e.g. ``variant="touch"``)."""
+    if profile not in PROFILES:
+        raise ValueError(f"profile must be one of {sorted(PROFILES)}, got {profile!r}")
+    return PROFILES[profile](**overrides)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The ``dexfruit train`` options (also ``python -m dexfruit.policy.train``).
+
+    Kept here, free of torch, so ``dexfruit --help`` stays fast.
+    """
+    parser.add_argument("--data", required=True, help="episode store (.zarr) to train on")
+    parser.add_argument("--variant", choices=VARIANTS, default="dexfruit")
+    parser.add_argument("--gate", choices=GATES, default="image", help="dexfruit only")
+    parser.add_argument("--profile", choices=sorted(PROFILES), default="cpu")
+    parser.add_argument("--out", required=True, help="run directory (checkpoints, tb, csv)")
+    parser.add_argument("--epochs", type=int, help="override the profile's epochs")
+    parser.add_argument("--batch-size", type=int, help="override the profile's batch size")
+    parser.add_argument("--num-workers", type=int, help="DataLoader workers (default 0)")
+    parser.add_argument("--seed", type=int, help="override the seed (default 42)")
+    parser.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/last")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -1,0 +1,93 @@
+"""`Policy`: a loaded checkpoint that maps env observation dicts to action chunks."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from dexfruit.policy.checkpoint import check_fingerprint, load_model
+from dexfruit.policy.model import DiffusionPolicy
+from dexfruit.policy.preprocess import collate, preprocess_frames, stack_observations
+from dexfruit.rotations import POSE_DIM
+
+
+class Policy:
+    """Inference wrapper: EMA weights, eval mode (augmentation off), no gradients.
+
+    ``predict(obs_history)`` takes the env's observation dicts (keys ``wrist_rgb``,
+    ``tactile_left``, ``tactile_right``, ``tactile_left_ref``, ``tactile_right_ref``
+    (uint8 HxWx3 RGB) and ``pose`` (10,)) and returns the ``n_action_steps`` actions to
+    execute, (n_action_steps, 10) float64 in real units.
+    """
+
+    def __init__(
+        self,
+        model: DiffusionPolicy,
+        fingerprint: Mapping[str, Any] | None = None,
+        seed: int = 0,
+        fast: bool = True,
+    ) -> None:
+        self.model = model.eval().requires_grad_(False)
+        self.model.cache_blank_features = True  # weights are frozen from here on
+        self.config = model.config
+        self.fingerprint = dict(fingerprint) if fingerprint else None
+        self.fast = fast
+        self.generator = torch.Generator()
+        self.reset(seed)
+
+    @classmethod
+    def load(
+        cls, path: str | Path, variant: str | None = None, seed: int = 0, fast: bool = True
+    ) -> Policy:
+        """Load a checkpoint directory (or a run's ``checkpoints/last``) with EMA weights.
+
+        ``variant``, when given, must match the checkpoint's (else `CheckpointError`).
+        """
+        model, meta = load_model(path, variant=variant)
+        return cls(model, meta.get("fingerprint"), seed=seed, fast=fast)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start of an episode: reseed the sampling noise (same seed -> same actions)."""
+        if seed is not None:
+            self.seed = seed
+        self.generator.manual_seed(self.seed)
+
+    def check_observation(self, obs: Mapping[str, Any]) -> None:
+        """Fail clearly when an observation's keys/shapes differ from the training data."""
+        if self.fingerprint is None:
+            return
+        keys = {
+            k: {"dtype": str(np.asarray(v).dtype), "shape": list(np.shape(v))}
+            for k, v in obs.items()
+        }
+        if "pose" in keys:  # the env's pose may be float64; the store's is float32
+            keys["pose"]["dtype"] = self.fingerprint["keys"]["pose"]["dtype"]
+        check_fingerprint(self.fingerprint, keys)
+
+    def batch(self, obs_history: Sequence[Mapping[str, np.ndarray]]) -> dict[str, torch.Tensor]:
+        """Model inputs for one observation history (through `preprocess_frames`)."""
+        self.check_observation(obs_history[-1])
+        frames = stack_observations(obs_history, self.config)
+        return collate([preprocess_frames(frames, self.config)])
+
+    def predict_chunk(
+        self, obs_history: Sequence[Mapping[str, np.ndarray]], noise: torch.Tensor | None = None
+    ) -> np.ndarray:
+        """The whole predicted horizon, (horizon, 10) float64 in real units."""
+        shape = (1, self.config.horizon, POSE_DIM)
+        if noise is None:
+            noise = torch.randn(shape, generator=self.generator)
+        with torch.inference_mode():
+            actions = self.model.sample(self.batch(obs_history), noise, fast=self.fast)
+        return actions[0].double().numpy()
+
+    def predict(
+        self, obs_history: Sequence[Mapping[str, np.ndarray]], noise: torch.Tensor | None = None
+    ) -> np.ndarray:
+        """Actions to execute now: horizon steps ``n_obs_steps - 1`` onwards, (n_action, 10)."""
+        start = self.config.n_obs_steps - 1
+        return self.predict_chunk(obs_history, noise)[start : start + self.config.n_action_steps]

@@ -1,0 +1,57 @@
+"""Min/max scaling of pose and action to [-1, 1], fitted on the training episodes.
+
+Lives inside the policy (as in Diffusion Policy) so a checkpoint carries its own scaling
+and callers pass and receive real units.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from dexfruit.rotations import POSE_DIM
+
+CONSTANT_RANGE = 1e-4
+"""Dimensions whose range is below this are treated as constant: they map to 0 and back
+to their fitted value instead of being divided by (almost) zero."""
+
+
+class MinMaxNormalizer(nn.Module):
+    """Per-dimension affine map of [min, max] onto [-1, 1]; stats are buffers (saved)."""
+
+    def __init__(self, dim: int = POSE_DIM) -> None:
+        super().__init__()
+        self.register_buffer("minimum", -torch.ones(dim))
+        self.register_buffer("maximum", torch.ones(dim))
+
+    @torch.no_grad()
+    def fit(self, values: np.ndarray | torch.Tensor) -> MinMaxNormalizer:
+        """Fit on (N, dim) samples (all training steps)."""
+        data = torch.as_tensor(np.asarray(values), dtype=torch.float32).reshape(-1, self.dim)
+        self.minimum.copy_(data.min(dim=0).values)
+        self.maximum.copy_(data.max(dim=0).values)
+        return self
+
+    @property
+    def dim(self) -> int:
+        return self.minimum.numel()
+
+    def _scale_offset(self) -> tuple[torch.Tensor, torch.Tensor]:
+        span = self.maximum - self.minimum
+        constant = span < CONSTANT_RANGE
+        scale = torch.where(constant, torch.ones_like(span), 2.0 / span.clamp_min(CONSTANT_RANGE))
+        centre = (self.maximum + self.minimum) / 2
+        return scale, centre
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        scale, centre = self._scale_offset()
+        return (x - centre) * scale
+
+    def unnormalize(self, y: torch.Tensor) -> torch.Tensor:
+        scale, centre = self._scale_offset()
+        return y / scale + centre
+
+    def stats(self) -> dict[str, list[float]]:
+        """JSON-able stats (written beside the weights for people to read)."""
+        return {"min": self.minimum.tolist(), "max": self.maximum.tolist()}

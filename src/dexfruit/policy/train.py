@@ -1,0 +1,304 @@
+"""Training loop: one script for a laptop CPU and for ``accelerate launch`` on many GPUs.
+
+``train(config, data_path, out_dir, resume)`` fits the normalizers on the training
+episodes, trains with AdamW + cosine warm-up and an EMA copy (Diffusion Policy's recipe),
+validates the EMA weights every ``val_every`` epochs, logs to TensorBoard (``out/tb``) and
+``out/metrics.csv`` and writes ``out/checkpoints/epoch_NNNN`` + ``last`` every epoch
+(periodic ones are kept). A non-finite loss stops the run; ``last`` stays the last good one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import csv
+import math
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from accelerate import Accelerator
+from diffusers.optimization import get_cosine_schedule_with_warmup
+from safetensors.torch import load_file
+from torch.utils.data import DataLoader
+from torch.utils.tensorboard import SummaryWriter
+from tqdm import tqdm
+
+from dexfruit.policy.checkpoint import (
+    LAST,
+    CheckpointError,
+    load_train_state,
+    read_meta,
+    save_checkpoint,
+)
+from dexfruit.policy.config import PolicyConfig, add_arguments, make_config
+from dexfruit.policy.dataset import PolicyDataset, data_fingerprint, training_lowdim
+from dexfruit.policy.model import ACTION_GROUPS, DiffusionPolicy
+from dexfruit.policy.preprocess import collate
+
+RESUMABLE_CHANGES = frozenset({"epochs", "num_workers", "checkpoint_every", "val_every", "extra"})
+"""Config fields a resumed run may change; anything else would make it another model."""
+METRICS = ("loss", *(f"mse_{name}" for name in ACTION_GROUPS))
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss became NaN or infinite; the run stopped, its last good checkpoint is kept."""
+
+
+class EMA:
+    """Exponential moving average of the weights with Diffusion Policy's warm-up schedule.
+
+    decay(step) = clamp(1 - (1 + step / inv_gamma) ** -power, 0, max_decay), from step 0.
+    """
+
+    def __init__(self, model: DiffusionPolicy, config: PolicyConfig) -> None:
+        self.model = copy.deepcopy(model).eval().requires_grad_(False)
+        self.power, self.inv_gamma, self.max_decay = (
+            config.ema_power,
+            config.ema_inv_gamma,
+            config.ema_max_decay,
+        )
+        self.step = 0
+
+    def decay(self) -> float:
+        value = 1 - (1 + self.step / self.inv_gamma) ** -self.power
+        return max(0.0, min(value, self.max_decay))
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        decay = self.decay()
+        for ema_p, p in zip(self.model.parameters(), model.parameters(), strict=True):
+            ema_p.mul_(decay).add_(p.detach(), alpha=1 - decay)
+        for ema_b, b in zip(self.model.buffers(), model.buffers(), strict=True):
+            ema_b.copy_(b)
+        self.step += 1
+
+
+def _worker_init(_: int) -> None:
+    torch.set_num_threads(1)  # workers only decode and preprocess; leave cores to training
+
+
+def _loader(dataset: PolicyDataset, config: PolicyConfig, shuffle: bool) -> DataLoader:
+    generator = torch.Generator().manual_seed(config.seed)
+    return DataLoader(
+        dataset,
+        batch_size=config.batch_size,
+        shuffle=shuffle,
+        drop_last=shuffle and len(dataset) > config.batch_size,
+        num_workers=config.num_workers,
+        collate_fn=collate,
+        worker_init_fn=_worker_init if config.num_workers else None,
+        persistent_workers=config.num_workers > 0,
+        generator=generator,
+    )
+
+
+def _check_resumable(saved: PolicyConfig, requested: PolicyConfig) -> None:
+    old, new = saved.to_dict(), requested.to_dict()
+    changed = sorted(k for k in old if old[k] != new[k] and k not in RESUMABLE_CHANGES)
+    if changed:
+        raise CheckpointError(f"cannot resume: config fields {changed} differ from the run's")
+
+
+def _to_device(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
+    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+
+
+@torch.no_grad()
+def validate(model: DiffusionPolicy, loader: DataLoader, device: torch.device) -> dict[str, float]:
+    """Mean loss and one-step action errors over ``loader``; full-DDIM errors on batch 1."""
+    totals = dict.fromkeys(METRICS, 0.0)
+    count = 0
+    sampled: dict[str, float] = {}
+    for i, batch in enumerate(loader):
+        batch = _to_device(batch, device)
+        _, metrics = model.compute_loss(batch)
+        n = len(batch["action"])
+        for key in METRICS:
+            totals[key] += metrics[key] * n
+        count += n
+        if i == 0:
+            noise = torch.randn(batch["action"].shape, device=device)
+            actions = model.sample(batch, noise, fast=True)
+            normalized = model.action_normalizer.normalize(actions)
+            errors = model.action_errors(normalized, batch["action"])
+            sampled = {f"sample_{k}": v for k, v in errors.items()}
+    return {k: v / max(count, 1) for k, v in totals.items()} | sampled
+
+
+class _MetricsLog:
+    """TensorBoard scalars and one CSV row per epoch (appended to on resume)."""
+
+    def __init__(self, out: Path) -> None:
+        self.writer = SummaryWriter(str(out / "tb"))
+        self.csv_path = out / "metrics.csv"
+
+    def log(self, row: dict[str, Any]) -> None:
+        step = int(row["step"])
+        for key, value in row.items():
+            if key not in ("epoch", "step"):
+                self.writer.add_scalar(key, value, step)
+        self.writer.flush()
+        new = not self.csv_path.exists()
+        with self.csv_path.open("a", newline="") as file:
+            writer = csv.DictWriter(file, fieldnames=list(row))
+            if new:
+                writer.writeheader()
+            writer.writerow(row)
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def train(
+    config: PolicyConfig,
+    data_path: str | Path,
+    out_dir: str | Path,
+    resume: bool = False,
+    progress: bool = True,
+) -> Path:
+    """Train a policy on the store at ``data_path``; return the path of ``last``.
+
+    ``resume`` continues from ``out_dir/checkpoints/last`` (weights, EMA, optimizer, LR
+    schedule, epoch; per-epoch RNG seeds make the continuation deterministic) and may
+    only change `RESUMABLE_CHANGES` (e.g. more epochs).
+    """
+    out = Path(out_dir)
+    ckpt_dir = out / "checkpoints"
+    accelerator = Accelerator()
+    device = accelerator.device
+    fingerprint = data_fingerprint(data_path, config)
+    train_set = PolicyDataset(data_path, config, "train")
+    val_set = PolicyDataset(data_path, config, "val")
+    if len(train_set) == 0:
+        raise ValueError(f"{data_path} has no training windows for horizon {config.horizon}")
+
+    model = DiffusionPolicy(config)
+    lowdim = training_lowdim(data_path, config)
+    model.pose_normalizer.fit(lowdim["pose"])
+    model.action_normalizer.fit(lowdim["action"])
+    start_epoch, state = 0, None
+    if resume:
+        last = ckpt_dir / LAST
+        meta = read_meta(last)
+        _check_resumable(PolicyConfig.load(last / "config.json"), config)
+        if meta["fingerprint"]["schema_hash"] != fingerprint["schema_hash"]:
+            raise CheckpointError(f"cannot resume: {data_path} has another layout than the run's")
+        model.load_state_dict(load_file(last / "model.safetensors"))
+        state = load_train_state(last)
+        start_epoch = int(meta["epoch"]) + 1
+    ema = EMA(model, config)
+    if state is not None:
+        ema.model.load_state_dict(load_file(ckpt_dir / LAST / "ema.safetensors"))
+        ema.step = int(state["ema_step"])
+
+    optimizer = torch.optim.AdamW(
+        model.parameters(), lr=config.lr, betas=config.betas, weight_decay=config.weight_decay
+    )
+    train_loader, val_loader = _loader(train_set, config, True), _loader(val_set, config, False)
+    shuffle_generator = train_loader.generator
+    model, optimizer, train_loader = accelerator.prepare(model, optimizer, train_loader)
+    ema.model.to(device)
+    total_steps = config.epochs * len(train_loader)
+    scheduler = get_cosine_schedule_with_warmup(optimizer, config.warmup_steps, total_steps)
+    if state is not None:
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+    step = int(state["step"]) if state is not None else 0
+    log = _MetricsLog(out) if accelerator.is_main_process else None
+    if accelerator.is_main_process:
+        out.mkdir(parents=True, exist_ok=True)
+        config.save(out / "config.json")
+    previous: Path | None = None
+    try:
+        for epoch in range(start_epoch, config.epochs):
+            # Per-epoch seeds: a resumed run draws the same noise and batches as an unbroken one.
+            torch.manual_seed(config.seed + 1009 * epoch + accelerator.process_index)
+            shuffle_generator.manual_seed(config.seed + epoch)
+            model.train()
+            sums = dict.fromkeys(METRICS, 0.0)
+            started = time.perf_counter()
+            bar = tqdm(
+                train_loader,
+                desc=f"epoch {epoch + 1}/{config.epochs}",
+                disable=not (progress and accelerator.is_main_process),
+                leave=False,
+            )
+            for batch in bar:
+                loss, metrics = model(batch)  # forward = compute_loss (DDP syncs through it)
+                if not math.isfinite(metrics["loss"]):
+                    raise TrainingDiverged(
+                        f"loss is {metrics['loss']} at epoch {epoch + 1}, step {step}: training "
+                        f"stopped; the last good checkpoint is {ckpt_dir / LAST} "
+                        "(lower lr, check the data for NaNs, then --resume)"
+                    )
+                optimizer.zero_grad(set_to_none=True)
+                accelerator.backward(loss)
+                optimizer.step()
+                scheduler.step()
+                ema.update(accelerator.unwrap_model(model))
+                step += 1
+                for key in METRICS:
+                    sums[key] += metrics[key]
+                bar.set_postfix(loss=f"{metrics['loss']:.4f}")
+            n = max(len(train_loader), 1)
+            row: dict[str, Any] = {"epoch": epoch + 1, "step": step}
+            row |= {f"train/{k}": v / n for k, v in sums.items()}
+            row["lr"] = scheduler.get_last_lr()[0]
+            row["epoch_seconds"] = time.perf_counter() - started
+            if accelerator.is_main_process:
+                if len(val_set) and (epoch + 1) % config.val_every == 0:
+                    val = validate(ema.model, val_loader, device)
+                    row |= {f"val/{k}": v for k, v in val.items()}
+                log.log(row)
+                periodic = (epoch + 1) % config.checkpoint_every == 0
+                path = save_checkpoint(
+                    ckpt_dir,
+                    f"epoch_{epoch + 1:04d}",
+                    accelerator.unwrap_model(model),
+                    ema.model,
+                    fingerprint,
+                    meta={"epoch": epoch, "step": step, "metrics": row},
+                    train_state={
+                        "optimizer": optimizer.state_dict(),
+                        "scheduler": scheduler.state_dict(),
+                        "step": step,
+                        "ema_step": ema.step,
+                    },
+                )
+                if previous is not None:
+                    shutil.rmtree(previous, ignore_errors=True)
+                previous = None if periodic else path
+            accelerator.wait_for_everyone()
+    finally:
+        if log is not None:
+            log.close()
+    return ckpt_dir / LAST
+
+
+def run_from_args(args: argparse.Namespace) -> int:
+    """Build the config from parsed `add_arguments` options and train."""
+    overrides = {
+        "variant": args.variant,
+        "gate": args.gate,
+        "epochs": args.epochs,
+        "batch_size": args.batch_size,
+        "num_workers": args.num_workers,
+        "seed": args.seed,
+    }
+    config = make_config(args.profile, **{k: v for k, v in overrides.items() if v is not None})
+    last = train(config, args.data, args.out, resume=args.resume, progress=not args.no_progress)
+    print(f"last checkpoint: {last.resolve()}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run_from_args(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,348 @@
+"""Policy package: preprocessing, gating, normalizer, model, fast inference, train, checkpoints.
+
+Everything runs on a tiny synthetic store (32 px, 5 episodes of 14 steps) and a tiny
+config, so the whole file takes well under a minute on a 2-core CPU.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from dexfruit.data import EpisodeStore, StoreConfig
+from dexfruit.data.sampler import window_steps
+from dexfruit.policy.checkpoint import CheckpointError, load_model
+from dexfruit.policy.config import PolicyConfig, cpu_config, paper_config
+from dexfruit.policy.dataset import PolicyDataset
+from dexfruit.policy.inference import Policy
+from dexfruit.policy.model import DiffusionPolicy
+from dexfruit.policy.normalizer import MinMaxNormalizer
+from dexfruit.policy.preprocess import collate, preprocess_frames
+from dexfruit.policy.train import TrainingDiverged, train
+from dexfruit.tactile import TAU, tactile_energy
+
+SIZE = 32
+STEPS = 14
+EPISODES = 5
+CONTACT_FROM = 8
+"""Steps >= CONTACT_FROM of every episode press the sensors (energy far above tau)."""
+
+
+@pytest.fixture(autouse=True)
+def _threads() -> None:
+    torch.set_num_threads(1)
+
+
+def tiny_config(**overrides: object) -> PolicyConfig:
+    settings: dict[str, object] = {
+        "image_size": SIZE,
+        "horizon": 8,
+        "n_action_steps": 4,
+        "encoder_width": 8,
+        "feature_dim": 16,
+        "pool_heads": 2,
+        "down_dims": (16, 32),
+        "step_embed_dim": 16,
+        "num_inference_steps": 8,
+        "batch_size": 16,
+        "warmup_steps": 5,
+        "epochs": 2,
+        "val_ratio": 0.2,
+        "checkpoint_every": 2,
+    }
+    return cpu_config(**(settings | overrides))
+
+
+def _episode(index: int) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Structured frames: the wrist image encodes episode and step, the pose moves linearly."""
+    rng = np.random.default_rng(index)
+    t = np.arange(STEPS)
+    yy, xx = np.mgrid[0:SIZE, 0:SIZE]
+    wrist = np.zeros((STEPS, SIZE, SIZE, 3), dtype=np.uint8)
+    for step in t:
+        wrist[step, ..., 0] = (xx * 8 + step * 10) % 256
+        wrist[step, ..., 1] = (yy * 8 + index * 40) % 256
+        wrist[step, ..., 2] = 60 + 10 * index
+    ref = rng.integers(60, 200, (SIZE, SIZE, 3), dtype=np.uint8)
+    tactile = np.repeat(ref[None], STEPS, axis=0)
+    pressed = tactile[CONTACT_FROM:, 8:24, 8:24].astype(np.int16) + 40
+    tactile[CONTACT_FROM:, 8:24, 8:24] = np.clip(pressed, 0, 255).astype(np.uint8)
+    pose = np.zeros((STEPS, 10), dtype=np.float32)
+    pose[:, 0] = 0.01 * t + 0.05 * index
+    pose[:, 1] = 0.02 * index
+    pose[:, 2] = 0.3 - 0.01 * t
+    pose[:, 3] = 1.0  # identity rotation: rows (1, 0, 0), (0, 1, 0)
+    pose[:, 7] = 1.0
+    pose[:, 9] = (t >= CONTACT_FROM).astype(np.float32)
+    action = np.concatenate([pose[1:], pose[-1:]])
+    episode = {
+        "wrist_rgb": wrist,
+        "tactile_left": tactile,
+        "tactile_right": tactile.copy(),
+        "pose": pose,
+        "action": action,
+    }
+    return episode, {"tactile_left": ref, "tactile_right": ref}
+
+
+@pytest.fixture(scope="module")
+def store_path(tmp_path_factory: pytest.TempPathFactory) -> str:
+    path = tmp_path_factory.mktemp("policy") / "tiny.zarr"
+    store = EpisodeStore.create(path, StoreConfig(image_size=SIZE, tactile_size=SIZE))
+    for i in range(EPISODES):
+        episode, refs = _episode(i)
+        store.append_episode(episode, refs, {"success": True, "seed": i})
+    store.close()
+    return str(path)
+
+
+def _obs_history(episode: dict[str, np.ndarray], refs: dict, steps: list[int]) -> list[dict]:
+    return [
+        {
+            "wrist_rgb": episode["wrist_rgb"][s],
+            "tactile_left": episode["tactile_left"][s],
+            "tactile_right": episode["tactile_right"][s],
+            "tactile_left_ref": refs["tactile_left"],
+            "tactile_right_ref": refs["tactile_right"],
+            "pose": episode["pose"][s].astype(np.float64),
+        }
+        for s in steps
+    ]
+
+
+# -- config -------------------------------------------------------------------------------
+
+
+def test_config_json_round_trip(tmp_path) -> None:
+    config = tiny_config(variant="touch", gate="learned")
+    config.save(tmp_path / "config.json")
+    assert PolicyConfig.load(tmp_path / "config.json") == config
+    with pytest.raises(ValueError, match="variant"):
+        PolicyConfig(variant="sight")
+
+
+def test_global_condition_is_3092_at_paper_settings() -> None:
+    config = paper_config()
+    assert config.global_cond_dim == 2 * 512 + 2 * 10 + 2 * 2 * 512 == 3092
+    assert paper_config(variant="vision").global_cond_dim == 2 * 512 + 20
+    assert paper_config(variant="touch").global_cond_dim == 2 * 2 * 512 + 20
+    model = DiffusionPolicy(config)
+    assert all(b.film_cond.in_features == 3092 for b in model.unet.blocks())
+    assert sum(p.numel() for p in model.unet.parameters()) == pytest.approx(107e6, rel=0.02)
+
+
+# -- preprocessing and gating -------------------------------------------------------------
+
+
+def test_dataset_and_predict_paths_give_identical_tensors(store_path: str) -> None:
+    config = tiny_config(variant="dexfruit")
+    dataset = PolicyDataset(store_path, config, "train")
+    store = EpisodeStore.open(store_path)
+    for idx in (0, 5, len(dataset) - 1):
+        row = dataset.sampler.indices[idx]
+        item = dataset[idx]
+        episode = int(row[4])
+        ep, _ = _episode(episode)
+        start = store.episode_slice(episode).start
+        steps = [int(s) - start for s in window_steps(row, config.n_obs_steps)]
+        policy = Policy(DiffusionPolicy(config))
+        batch = policy.batch(_obs_history(ep, _episode(episode)[1], steps))
+        for key in ("wrist", "tactile", "pose", "energy", "contact"):
+            assert torch.equal(batch[key][0], item[key]), key
+
+
+def test_energy_matches_the_store_and_the_image_gate_blanks_exact_steps(store_path: str) -> None:
+    config = tiny_config(variant="dexfruit", gate="image")
+    episode, refs = _episode(2)
+    frames = {k: episode[k] for k in ("wrist_rgb", "tactile_left", "tactile_right", "pose")}
+    frames |= {f"{k}_ref": v for k, v in refs.items()}
+    out = preprocess_frames(frames, config)
+    stored = EpisodeStore.open(store_path).get_episode(2, ["contact_energy"])["contact_energy"]
+    np.testing.assert_allclose(out["energy"].numpy(), stored, rtol=1e-6)
+    expected = np.array(
+        [tactile_energy(f, refs["tactile_left"]) >= TAU for f in frames["tactile_left"]]
+    )
+    assert expected.tolist() == [s >= CONTACT_FROM for s in range(STEPS)]
+    assert out["contact"].numpy().tolist() == expected.tolist()
+    blank = (out["wrist"] == -1).flatten(1).all(dim=1).numpy()
+    assert blank.tolist() == expected.tolist()  # blanked exactly at contact steps
+    # One sensor alone suffices; other variants never blank.
+    one = frames | {"tactile_right": np.repeat(refs["tactile_right"][None], STEPS, 0)}
+    assert preprocess_frames(one, config)["contact"].numpy().tolist() == expected.tolist()
+    plain = preprocess_frames(frames, tiny_config(variant="vision_touch"))
+    assert not (plain["wrist"] == -1).flatten(1).all(dim=1).any()
+    assert torch.equal(plain["tactile"], out["tactile"])
+
+
+def test_feature_gate_zeroes_wrist_features_at_contact_steps() -> None:
+    config = tiny_config(variant="dexfruit", gate="features")
+    torch.manual_seed(0)
+    model = DiffusionPolicy(config).eval()
+    episode, refs = _episode(0)
+    steps = [CONTACT_FROM - 1, CONTACT_FROM]
+    batch = Policy(model).batch(_obs_history(episode, refs, steps))
+    assert batch["contact"][0].tolist() == [False, True]
+    cond = model.global_condition(batch)
+    d = config.feature_dim
+    assert cond[0, :d].abs().sum() > 0 and torch.all(cond[0, d : 2 * d] == 0)
+    assert (batch["wrist"] != -1).any()  # the image itself is not blanked by this gate
+
+
+# -- normalizer ---------------------------------------------------------------------------
+
+
+def test_normalizer_round_trip_and_constant_dims() -> None:
+    rng = np.random.default_rng(0)
+    data = rng.normal(size=(200, 10)).astype(np.float32)
+    data[:, 4] = 0.7  # a constant dimension
+    norm = MinMaxNormalizer().fit(data)
+    x = torch.from_numpy(data)
+    y = norm.normalize(x)
+    assert y.min() >= -1 - 1e-6 and y.max() <= 1 + 1e-6 and torch.isfinite(y).all()
+    assert torch.all(y[:, 4] == 0)
+    torch.testing.assert_close(norm.unnormalize(y), x, atol=1e-5, rtol=1e-5)
+    clone = MinMaxNormalizer()
+    clone.load_state_dict(norm.state_dict())
+    torch.testing.assert_close(clone.normalize(x), y)
+
+
+# -- model --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("variant", ["vision", "touch", "vision_touch", "dexfruit"])
+def test_every_variant_overfits_the_tiny_store(store_path: str, variant: str) -> None:
+    # A one-level U-Net learns in a few hundred steps; the loss is measured on fixed draws
+    # of noise and timesteps (16 per window) before and after training.
+    config = tiny_config(
+        variant=variant, augment=False, input_perturbation=0.0, down_dims=(64,), step_embed_dim=32
+    )
+    dataset = PolicyDataset(store_path, config, "train")
+    batch = collate([dataset[i] for i in range(0, len(dataset), len(dataset) // 4)][:4])
+    probe = {k: v.repeat_interleave(16, dim=0) for k, v in batch.items()}
+    torch.manual_seed(0)
+    model = DiffusionPolicy(config)
+    model.pose_normalizer.fit(batch["pose"].flatten(0, 1))
+    model.action_normalizer.fit(batch["action"].flatten(0, 1))
+
+    def probe_loss() -> float:
+        torch.manual_seed(123)
+        with torch.no_grad():
+            return model.compute_loss(probe)[0].item()
+
+    before = probe_loss()
+    optimizer = torch.optim.AdamW(model.parameters(), lr=4e-3)
+    for _ in range(220):
+        loss, metrics = model.compute_loss(batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    assert set(metrics) == {"loss", "mse_position", "mse_rotation", "mse_gripper"}
+    assert before / probe_loss() >= 10
+
+
+@pytest.mark.parametrize("gate", ["image", "learned"])
+def test_fast_and_naive_inference_agree(gate: str) -> None:
+    config = tiny_config(variant="dexfruit", gate=gate)
+    torch.manual_seed(0)
+    model = DiffusionPolicy(config)
+    episode, refs = _episode(1)
+    noise = torch.randn(1, config.horizon, 10, generator=torch.Generator().manual_seed(3))
+    fast, naive = Policy(model, fast=True), Policy(model, fast=False)
+    for steps in ([2, 3], [CONTACT_FROM - 1, CONTACT_FROM], [10, 11]):  # free, mixed, contact
+        history = _obs_history(episode, refs, steps)
+        for _ in range(2):  # the second call uses the cached blank-image features
+            a, b = fast.predict_chunk(history, noise), naive.predict_chunk(history, noise)
+            np.testing.assert_allclose(a, b, atol=1e-4)
+
+
+def test_augmentation_is_on_in_training_only() -> None:
+    config = tiny_config(variant="vision_touch")
+    torch.manual_seed(0)
+    model = DiffusionPolicy(config)
+    episode, refs = _episode(0)
+    batch = Policy(DiffusionPolicy(config)).batch(_obs_history(episode, refs, [1, 2]))
+    model.train()
+    assert not torch.equal(model.global_condition(batch), model.global_condition(batch))
+    policy = Policy(model)  # eval mode
+    with torch.no_grad():
+        assert torch.equal(model.global_condition(batch), model.global_condition(batch))
+    history = _obs_history(episode, refs, [1, 2])
+    policy.reset(7)
+    first = policy.predict(history)
+    policy.reset(7)
+    np.testing.assert_array_equal(first, policy.predict(history))
+    assert first.shape == (config.n_action_steps, 10) and first.dtype == np.float64
+
+
+def test_blanked_wrist_stays_black_under_augmentation() -> None:
+    model = DiffusionPolicy(tiny_config())
+    images = -torch.ones(4, 3, SIZE, SIZE)
+    assert torch.allclose(model.augment(images, colour=True), images, atol=1e-6)
+
+
+# -- training, checkpoints, resume, NaN ----------------------------------------------------
+
+
+def test_train_checkpoint_resume_and_load(store_path: str, tmp_path) -> None:
+    config = tiny_config(variant="dexfruit", epochs=2)
+    out = tmp_path / "run"
+    last = train(config, store_path, out, progress=False)
+    assert last.is_symlink() and last.resolve().name == "epoch_0002"
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert [r["epoch"] for r in rows] == ["1", "2"]
+    assert {"train/loss", "val/loss", "val/mse_position", "val/sample_mse_gripper"} <= set(rows[0])
+    assert any((out / "tb").iterdir())
+    meta = json.loads((last / "meta.json").read_text())
+    assert meta["variant"] == "dexfruit" and meta["fingerprint"]["n_episodes"] == EPISODES
+    assert PolicyConfig.load(last / "config.json") == config
+
+    # Checkpoint round trip: the loaded policy acts exactly as the saved EMA weights.
+    policy = Policy.load(last, variant="dexfruit")
+    ema, _ = load_model(last)
+    episode, refs = _episode(3)
+    history = _obs_history(episode, refs, [4, 5])
+    noise = torch.randn(1, config.horizon, 10, generator=torch.Generator().manual_seed(0))
+    np.testing.assert_array_equal(
+        policy.predict_chunk(history, noise), Policy(ema).predict_chunk(history, noise)
+    )
+    assert not policy.model.training
+
+    with pytest.raises(CheckpointError, match="'dexfruit' policy, not the requested 'touch'"):
+        Policy.load(last, variant="touch")
+    small = [dict(o, wrist_rgb=o["wrist_rgb"][:16, :16]) for o in history]
+    with pytest.raises(CheckpointError, match="wrist_rgb"):
+        policy.predict(small)
+
+    # Resume for one more epoch, then a NaN loss stops the next run and keeps `last`.
+    resumed = train(
+        tiny_config(variant="dexfruit", epochs=3), store_path, out, resume=True, progress=False
+    )
+    assert resumed.resolve().name == "epoch_0003"
+    assert [r["epoch"] for r in csv.DictReader((out / "metrics.csv").open())] == ["1", "2", "3"]
+    with pytest.raises(CheckpointError, match="config fields"):
+        train(tiny_config(variant="dexfruit", epochs=4, lr=1.0), store_path, out, resume=True)
+
+    original = DiffusionPolicy.compute_loss
+
+    def poisoned(self: DiffusionPolicy, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
+        loss, metrics = original(self, batch)
+        return loss * float("nan"), metrics | {"loss": float("nan")}
+
+    DiffusionPolicy.compute_loss = poisoned  # type: ignore[method-assign]
+    try:
+        with pytest.raises(TrainingDiverged, match="loss is nan"):
+            train(
+                tiny_config(variant="dexfruit", epochs=5),
+                store_path,
+                out,
+                resume=True,
+                progress=False,
+            )
+    finally:
+        DiffusionPolicy.compute_loss = original  # type: ignore[method-assign]
+    assert (out / "checkpoints" / "last").resolve().name == "epoch_0003"
+    Policy.load(out / "checkpoints" / "last").predict(history)  # still a complete checkpoint

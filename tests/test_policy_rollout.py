@@ -1,0 +1,99 @@
+"""A trained policy driving the simulated world through the rollout runner and the CLI."""
+
+import json
+
+import pytest
+import torch
+
+from dexfruit.cli import main
+from dexfruit.evaluation.rollout import RolloutConfig, run_rollouts
+from dexfruit.policy.checkpoint import CheckpointError
+from dexfruit.policy.config import cpu_config
+from dexfruit.policy.train import train
+from dexfruit.sim.collect import CollectConfig, collect
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("policy")
+    store = root / "tomato.zarr"
+    collect(
+        CollectConfig(
+            fruit="tomato", sizes=("small",), episodes=3, seed=0, image_size=32, tactile_size=32
+        ),
+        store,
+        progress=False,
+    )
+    config = cpu_config(
+        image_size=32,
+        horizon=8,
+        n_action_steps=4,
+        encoder_width=8,
+        feature_dim=16,
+        pool_heads=2,
+        down_dims=(16, 32),
+        step_embed_dim=16,
+        batch_size=16,
+        warmup_steps=2,
+        epochs=1,
+        val_ratio=0.34,
+    )
+    train(config, store, root / "run", progress=False)
+    return root / "run"
+
+
+def test_rollout_runs_a_checkpoint_in_the_simulator(run_dir, capsys):
+    code = main(
+        [
+            "rollout",
+            "--checkpoint",
+            str(run_dir),
+            "--fruit",
+            "tomato",
+            "--size",
+            "small",
+            "--episodes",
+            "1",
+            "--seed",
+            "3",
+            "--image-size",
+            "32",
+            "--tactile-size",
+            "32",
+            "--max-steps",
+            "12",
+            "--json",
+            "--no-progress",
+        ]
+    )
+    assert code == 0
+    report = json.loads(capsys.readouterr().out)
+    for key in ("success_rate", "drop_rate", "bruise_pct", "stiffness_pct", "steps_per_second"):
+        assert key in report
+    assert report["config"]["checkpoint"] == str(run_dir)
+
+
+def test_policy_rollouts_are_reproducible_and_latency_drops_actions(run_dir):
+    config = RolloutConfig(
+        fruit="tomato",
+        size="small",
+        episodes=1,
+        seed=1,
+        image_size=32,
+        tactile_size=32,
+        max_steps=10,
+        checkpoint=str(run_dir),
+    )
+    a = run_rollouts(config, progress=False)["episodes"][0]
+    b = run_rollouts(config, progress=False)["episodes"][0]
+    assert a == b
+    with pytest.raises(ValueError, match="latency_steps"):
+        run_rollouts(RolloutConfig(**{**config.__dict__, "latency_steps": 4}), progress=False)
+
+
+def test_a_checkpoint_of_another_variant_is_refused(run_dir):
+    from dexfruit.policy import Policy
+
+    with pytest.raises(CheckpointError, match="not the requested 'touch'"):
+        Policy.load(run_dir, variant="touch")
