@@ -14,7 +14,7 @@ from dexfruit.rotations import POSE_DIM
 
 CONSTANT_RANGE = 1e-4
 """Dimensions whose range is below this are treated as constant: they map to 0 and back
-to their fitted value instead of being divided by (almost) zero."""
+to their fitted value (exactly) instead of being divided by (almost) zero."""
 
 
 class MinMaxNormalizer(nn.Module):
@@ -49,8 +49,11 @@ class MinMaxNormalizer(nn.Module):
         return (x - centre) * scale
 
     def unnormalize(self, y: torch.Tensor) -> torch.Tensor:
+        """Back to real units; constant dimensions return their fitted value exactly (the
+        data never moved there, so anything a network predicts there is noise)."""
         scale, centre = self._scale_offset()
-        return y / scale + centre
+        constant = (self.maximum - self.minimum) < CONSTANT_RANGE
+        return torch.where(constant, centre, y / scale + centre)
 
     def stats(self) -> dict[str, list[float]]:
         """JSON-able stats (written beside the weights for people to read)."""
