@@ -413,8 +413,12 @@ class DiffusionPolicy(nn.Module):
     def compute_loss(
         self, batch: Mapping[str, torch.Tensor]
     ) -> tuple[torch.Tensor, dict[str, float]]:
-        """Epsilon MSE, plus action MSE per group (real units) of the one-step x0 estimate."""
-        cond = self.global_condition(batch)
+        """Epsilon MSE, plus action MSE per group (real units) of the one-step x0 estimate.
+
+        Encoders run batched (the fast path): the per-frame naive path is only the
+        reference for inference equality, and made CPU training ~2x slower.
+        """
+        cond = self.global_condition(batch, fast=True)
         actions = self.action_normalizer.normalize(batch["action"])
         noise = torch.randn_like(actions)
         steps = torch.randint(
