@@ -25,4 +25,10 @@ fi
 .venv/bin/python -m pip install -q --upgrade pip
 # torch 2.14.1 + torchvision 0.29.1 come from pip (not uv/poetry); see docs/install.md.
 .venv/bin/python -m pip install -q -e ".[dev]"
+# ultralytics pulls in opencv-python beside the headless build; both write cv2/, so keep
+# only the headless one (no GUI libraries needed on a server).
+if .venv/bin/python -m pip show -q opencv-python >/dev/null 2>&1; then
+  .venv/bin/python -m pip uninstall -q -y opencv-python opencv-python-headless
+  .venv/bin/python -m pip install -q --no-deps opencv-python-headless==5.1.0.95
+fi
 echo "DexFruit installed in .venv (try: .venv/bin/dexfruit --help)"

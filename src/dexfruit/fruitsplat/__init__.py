@@ -1,0 +1,19 @@
+"""FruitSplat: a webcam video of a fruit -> a 3D Gaussian splat with fruit and bruise
+probabilities per Gaussian -> the bruised share of the fruit, before vs after handling.
+
+The pipeline, one module per stage (the `fruitsplat` command runs them in order):
+
+    frames.py      video or image folder -> sharp, evenly spaced frames
+    sfm.py         pycolmap structure-from-motion -> cameras (or a known transforms.json)
+    cameras.py     the nerfstudio transforms.json convention, read and written
+    masks.py       2D fruit and bruise masks: colour defaults, YOLO, SAM 2 (pluggable)
+    bruise_model.py  train an ultralytics YOLO segmentation model on labelled images
+    rasterize/     Gaussian rasterization: our CPU kernel, gsplat on CUDA, a dense reference
+    splat.py       the Gaussian parameters (the one container every stage passes around)
+    train.py       fit a splat to frames + masks (colour L1/D-SSIM + mask BCE)
+    ply.py         standard 3DGS PLY export with `fruit` and `bruise` properties
+    analysis.py    bruise % (count-based, as the paper; and area-weighted)
+    report.py      before/after comparison, JSON + HTML
+
+It depends on nothing in `dexfruit.sim`: a user with a camera and a fruit needs no simulator.
+"""
