@@ -1,0 +1,185 @@
+"""The `fruitsplat` command: a fruit video in, a bruise-labelled 3D Gaussian splat out."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from dexfruit import __version__
+from dexfruit.fruitsplat.errors import FruitSplatError
+
+
+def _run(args: argparse.Namespace) -> int:
+    from dexfruit.fruitsplat.analysis import BruiseThresholds
+    from dexfruit.fruitsplat.pipeline import RunConfig, quick_run_config, run
+
+    config = quick_run_config() if args.quick else RunConfig()
+    train = config.train
+    if args.steps is not None:
+        train = replace(train, steps=args.steps)
+    if args.device is not None:
+        train = replace(train, device=args.device)
+    if args.full_scene:
+        train = replace(train, object_only=False)
+    config = replace(
+        config,
+        n_frames=args.frames,
+        max_size=args.max_size if args.max_size is not None else config.max_size,
+        poses=str(args.poses) if args.poses else None,
+        fruit_masks=args.fruit_masks,
+        bruise_masks=args.bruise_masks,
+        train=train,
+        thresholds=BruiseThresholds(fruit=args.fruit_threshold, bruise=args.bruise_threshold),
+    )
+    report = run(args.input, args.out, config, progress=not args.no_progress)
+    keys = ("bruise_pct", "bruise_pct_area", "n_gaussians", "psnr")
+    if args.json:
+        print(json.dumps({k: report[k] for k in keys} | {"out": str(args.out)}, indent=2))
+    else:
+        print(
+            f"bruised: {report['bruise_pct']:.2f}% of fruit Gaussians, "
+            f"{report['bruise_pct_area']:.2f}% of fruit surface (area-weighted); "
+            f"{report['n_gaussians']} Gaussians, held-out PSNR {report['psnr']:.2f} dB\n"
+            f"splat: {args.out / 'splat.ply'}   report: {args.out / 'index.html'}"
+        )
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from dexfruit.fruitsplat.report import compare_runs
+
+    result = compare_runs(args.pre, args.post, args.out)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        for key in ("bruise_pct", "bruise_pct_area"):
+            print(
+                f"{key}: pre {result['pre'][key]:.2f}  post {result['post'][key]:.2f}  "
+                f"delta {result['delta'][key]:+.2f}"
+            )
+        print(f"report: {(args.out or args.post) / 'compare.html'}")
+    return 0
+
+
+def _train_bruise_model(args: argparse.Namespace) -> int:
+    from dexfruit.fruitsplat.bruise_model import train_bruise_model
+
+    best = train_bruise_model(
+        args.dataset, args.out, args.epochs, args.imgsz, args.model, args.batch, args.device
+    )
+    print(f"bruise model: {best}  (use: fruitsplat run VIDEO --bruise-masks yolo:{best})")
+    return 0
+
+
+def _export_bruise_dataset(args: argparse.Namespace) -> int:
+    from dexfruit.fruitsplat.bruise_model import export_yolo_dataset
+
+    print(export_yolo_dataset(args.scans, args.out, args.val_share))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="fruitsplat",
+        description=(
+            "FruitSplat: reconstruct a fruit as a 3D Gaussian splat from a video, with a "
+            "fruit and a bruise probability per Gaussian, and measure its bruised share "
+            "(before vs after handling). Runs on CPU; uses gsplat on CUDA."
+        ),
+    )
+    parser.add_argument("--version", action="version", version=f"fruitsplat {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    run = sub.add_parser(
+        "run",
+        help="video or frames -> splat.ply + report.json",
+        description=(
+            "Sample sharp frames, estimate camera poses with pycolmap (or use --poses), "
+            "segment fruit and bruises in 2D, fit the splat, export DIR/splat.ply and "
+            "DIR/report.json (bruise_pct, bruise_pct_area, n_gaussians, psnr) and "
+            "DIR/index.html."
+        ),
+    )
+    run.add_argument("input", type=Path, help="a video (mp4/mov/avi/mkv) or a folder of frames")
+    run.add_argument("--out", type=Path, required=True, help="run folder")
+    run.add_argument("--poses", type=Path, help="known poses (nerfstudio transforms.json)")
+    run.add_argument("--steps", type=int, help="training steps (default 10000; --quick 2000)")
+    run.add_argument("--quick", action="store_true", help="the CPU setting: 160 px, 2000 steps")
+    run.add_argument("--frames", type=int, default=60, help="frames to sample (default 60)")
+    run.add_argument("--max-size", type=int, help="downscale frames to this longer side (px)")
+    run.add_argument(
+        "--fruit-masks",
+        default="colour",
+        help="fruit masks: colour (built in) or sam2:CHECKPOINT[:CONFIG] (default colour)",
+    )
+    run.add_argument(
+        "--bruise-masks",
+        default="colour",
+        help="bruise masks: colour (built in, discolouration) or yolo:WEIGHTS.pt",
+    )
+    run.add_argument("--fruit-threshold", type=float, default=0.5, help="P(fruit) to keep")
+    run.add_argument(
+        "--bruise-threshold", type=float, default=0.3, help="P(bruise) counted as bruised"
+    )
+    run.add_argument(
+        "--full-scene", action="store_true", help="reconstruct the background too (as the paper)"
+    )
+    run.add_argument("--device", help="cpu or cuda (default cpu)")
+    run.add_argument("--json", action="store_true", help="print the report's key numbers as JSON")
+    run.add_argument("--no-progress", action="store_true")
+    run.set_defaults(func=_run)
+
+    compare = sub.add_parser(
+        "compare",
+        help="bruise % before vs after handling",
+        description="Compare two run folders; writes compare.json and compare.html.",
+    )
+    compare.add_argument("pre", type=Path, help="run folder of the fruit before handling")
+    compare.add_argument("post", type=Path, help="run folder of the fruit after handling")
+    compare.add_argument("--out", type=Path, help="report folder (default: POST)")
+    compare.add_argument("--json", action="store_true", help="print pre, post, delta as JSON")
+    compare.set_defaults(func=_compare)
+
+    trainer = sub.add_parser(
+        "train-bruise-model",
+        help="train a YOLO segmentation bruise model on your labelled images",
+        description=(
+            "Train an ultralytics YOLO segmentation model from scratch (offline) on a "
+            "dataset in ultralytics format; prints the weights path for --bruise-masks."
+        ),
+    )
+    trainer.add_argument("dataset", type=Path, help="ultralytics dataset YAML")
+    trainer.add_argument("--out", type=Path, required=True)
+    trainer.add_argument("--epochs", type=int, default=50)
+    trainer.add_argument("--imgsz", type=int, default=640)
+    trainer.add_argument("--model", default="yolo11n-seg.yaml", help="architecture YAML")
+    trainer.add_argument("--batch", type=int, default=16)
+    trainer.add_argument("--device", help="cpu, 0, 0,1 ... (default: ultralytics' choice)")
+    trainer.set_defaults(func=_train_bruise_model)
+
+    export = sub.add_parser(
+        "export-bruise-dataset",
+        help="turn scans with bruise masks into a YOLO segmentation dataset",
+        description="Folders with images/ and masks/bruise_*.png (e.g. `dexfruit scan`).",
+    )
+    export.add_argument("scans", type=Path, nargs="+")
+    export.add_argument("--out", type=Path, required=True)
+    export.add_argument("--val-share", type=float, default=0.2)
+    export.set_defaults(func=_export_bruise_dataset)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except FruitSplatError as error:
+        print(f"fruitsplat: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,190 @@
+"""`fruitsplat run`: video or frames -> poses -> masks -> splat -> PLY + bruise report.
+
+Each stage writes into the run folder (frames/, masks/, sfm/, transforms.json), so a user
+can inspect or replace any of them. `report.json` and `splat.ply` are written last and
+removed first: a run that fails leaves no result that looks like one.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+from PIL import Image
+
+from dexfruit.fruitsplat.analysis import BruiseThresholds, bruise_metrics
+from dexfruit.fruitsplat.cameras import Camera, read_transforms, write_transforms
+from dexfruit.fruitsplat.errors import FruitSplatError
+from dexfruit.fruitsplat.evaluate import evaluate_views
+from dexfruit.fruitsplat.frames import extract_frames, load_image
+from dexfruit.fruitsplat.masks import compute_masks, make_bruise_masker, make_fruit_masker
+from dexfruit.fruitsplat.ply import write_ply
+from dexfruit.fruitsplat.report import write_run_report
+from dexfruit.fruitsplat.sfm import estimate_poses
+from dexfruit.fruitsplat.train import TrainConfig, View, quick_config, train_splat
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything `fruitsplat run` does, saved as DIR/config.json beside its results."""
+
+    n_frames: int = 60
+    max_size: int | None = None
+    """Downscale frames so the longer side is at most this (None: keep)."""
+    blur_drop: float = 0.1
+    """Share of candidate frames dropped as the blurriest (variance of Laplacian)."""
+    poses: str | None = None
+    """A known transforms.json: skip SfM and use its frames."""
+    fruit_masks: str = "colour"
+    bruise_masks: str = "colour"
+    holdout_every: int = 8
+    """Every k-th frame is held out for evaluation (nerfstudio's split); 0 = none."""
+    train: TrainConfig = field(default_factory=TrainConfig)
+    thresholds: BruiseThresholds = field(default_factory=BruiseThresholds)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def quick_run_config(**overrides: Any) -> RunConfig:
+    """The CPU setting: frames at <= 160 px and `quick_config` training."""
+    return RunConfig(**({"max_size": 160, "train": quick_config()} | overrides))
+
+
+def _scaled(camera: Camera, image_path: Path, height: int, width: int) -> Camera:
+    """The camera for a copy of its frame resized to (height, width)."""
+    k = camera.K.copy()
+    k[0] *= width / camera.width
+    k[1] *= height / camera.height
+    return Camera(camera.name, image_path, k, width, height, camera.c2w)
+
+
+def _known_pose_frames(poses: Path, frames_dir: Path, max_size: int | None) -> list[Camera]:
+    """Copy (and downscale) the frames a transforms.json lists; cameras follow the copies."""
+    cameras = read_transforms(poses)
+    frames_dir.mkdir(parents=True, exist_ok=True)
+    out = []
+    for cam in cameras:
+        image = Image.fromarray(load_image(cam.image_path))
+        if max_size and max(image.size) > max_size:
+            factor = max_size / max(image.size)
+            size = (round(image.width * factor), round(image.height * factor))
+            image = image.resize(size, Image.Resampling.LANCZOS)
+        path = frames_dir / f"{cam.name}.png"
+        image.save(path)
+        out.append(_scaled(cam, path, image.height, image.width))
+    return out
+
+
+def _read_mask(path: Path) -> np.ndarray:
+    return np.asarray(Image.open(path).convert("L"), dtype=np.float32) / 255.0
+
+
+def load_views(cameras: list[Camera], masks: list[tuple[Path, Path]]) -> list[View]:
+    return [
+        View(cam, load_image(cam.image_path), _read_mask(f), _read_mask(b))
+        for cam, (f, b) in zip(cameras, masks, strict=True)
+    ]
+
+
+def holdout_split(items: list[T], holdout_every: int) -> tuple[list[T], list[T]]:
+    """(train, held out): every `holdout_every`-th item (from the middle of each block)."""
+    if holdout_every <= 0:
+        return items, []
+    held = [x for i, x in enumerate(items) if i % holdout_every == holdout_every // 2]
+    return [x for i, x in enumerate(items) if i % holdout_every != holdout_every // 2], held
+
+
+def run(source: Path, out: Path, config: RunConfig, progress: bool = True) -> dict[str, Any]:
+    """The whole pipeline; returns the report written to `out/report.json`."""
+    source, out = Path(source), Path(out)
+    if not source.exists():
+        raise FruitSplatError(f"{source} does not exist (give a video or a folder of frames)")
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in ("report.json", "splat.ply", "index.html"):
+        (out / stale).unlink(missing_ok=True)
+    (out / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+    timings: dict[str, float] = {}
+    started = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal started
+        now = time.perf_counter()
+        timings[name] = round(now - started, 2)
+        started = now
+
+    frames_dir = out / "frames"
+    if config.poses:
+        cameras = _known_pose_frames(Path(config.poses), frames_dir, config.max_size)
+        frames = [c.image_path for c in cameras]
+    else:
+        frames = extract_frames(
+            source, frames_dir, config.n_frames, config.max_size, config.blur_drop, progress
+        )
+    lap("frames")
+    masks = compute_masks(
+        frames,
+        out / "masks",
+        make_fruit_masker(config.fruit_masks),
+        make_bruise_masker(config.bruise_masks),
+        progress,
+    )
+    lap("masks")
+    sfm_info: dict[str, Any] = {"poses": "known" if config.poses else "sfm"}
+    if not config.poses:
+        result = estimate_poses(frames, out / "sfm", [f for f, _ in masks], progress=progress)
+        by_name = {f.stem: m for f, m in zip(frames, masks, strict=True)}
+        cameras = result.cameras
+        masks = [by_name[c.name] for c in cameras]
+        sfm_info |= {"registered": result.n_registered, "images": result.n_images}
+    write_transforms(out / "transforms.json", cameras)  # the cameras of the frames used
+    lap("poses")
+    views = load_views(cameras, masks)
+    train_views, held_out = holdout_split(views, config.holdout_every)
+    trained = train_splat(train_views, config.train, progress)
+    lap("train")
+    evaluation = _evaluate(trained, held_out or train_views, config)
+    lap("evaluate")
+    write_ply(out / "splat.ply", trained.splat)
+    metrics = bruise_metrics(trained.splat, config.thresholds)
+    extra = {
+        "psnr": evaluation["psnr"],
+        "evaluation": evaluation,
+        "evaluated_on": "held-out frames" if held_out else "training frames (none held out)",
+        "n_frames": len(views),
+        "n_train": len(train_views),
+        "background": trained.background.tolist(),
+        **sfm_info,
+        "timings_s": timings,
+        "source": str(source),
+    }
+    write_run_report(out, metrics, extra)
+    return json.loads((out / "report.json").read_text())
+
+
+def _evaluate(trained: Any, views: list[View], config: RunConfig) -> dict[str, Any]:
+    """PSNR on the training target's definition (object-only: backdrop outside the fruit
+    mask) and rendered-mask IoU against the 2D masks the run used."""
+    background = tuple(float(c) for c in trained.background)
+    images = []
+    for v in views:
+        image = v.image
+        if config.train.object_only:
+            keep = (v.fruit > 0.5)[..., None]
+            image = np.where(keep, image, np.asarray(background) * 255).astype(np.uint8)
+        images.append(image)
+    return evaluate_views(
+        trained.splat,
+        [v.camera for v in views],
+        images,
+        [v.fruit for v in views],
+        [v.bruise for v in views],
+        background=background,
+        backend=config.train.backend,
+    )

@@ -1,0 +1,105 @@
+"""Splat training on a small simulated turntable scan with known poses and true masks."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from dexfruit.fruitsplat.cameras import read_transforms
+from dexfruit.fruitsplat.evaluate import evaluate_views
+from dexfruit.fruitsplat.frames import load_image
+from dexfruit.fruitsplat.train import (
+    TrainConfig,
+    View,
+    _Trainable,
+    initial_splat,
+    quick_config,
+    scene_frame,
+    train_splat,
+)
+from dexfruit.sim.scan import ScanConfig, scan_fruit
+
+
+def _mask(path: Path) -> np.ndarray:
+    return np.asarray(Image.open(path).convert("L"), dtype=np.float32) / 255.0
+
+
+@pytest.fixture(scope="module")
+def scan_views(tmp_path_factory: pytest.TempPathFactory) -> list[View]:
+    out = tmp_path_factory.mktemp("scan")
+    scan_fruit("strawberry", "large", 3, out, 6, ScanConfig(frames=16, size=64), False)
+    views = []
+    for cam in read_transforms(out / "transforms.json"):
+        stem = cam.name.removeprefix("frame_")
+        views.append(
+            View(
+                cam,
+                load_image(cam.image_path),
+                _mask(out / "masks" / f"fruit_{stem}.png"),
+                _mask(out / "masks" / f"bruise_{stem}.png"),
+            )
+        )
+    return views
+
+
+def test_scene_frame_finds_the_orbit_centre(scan_views: list[View]) -> None:
+    centre, scale = scene_frame([v.camera for v in scan_views])
+    # The scan circles the fruit at the world origin, 2.5 fruit lengths away.
+    assert np.linalg.norm(centre) < 0.05 * scale
+    assert 0.1 < scale < 0.3
+
+
+def _scores(views: list[View], steps: int) -> tuple[dict, object]:
+    config = quick_config(steps=steps, init_gaussians=1500, densify_start=100, seed=1)
+    result = train_splat(views, config, progress=False)
+    scores = evaluate_views(
+        result.splat,
+        [v.camera for v in views],
+        [v.image for v in views],
+        [v.fruit for v in views],
+        [v.bruise for v in views],
+        background=tuple(result.background),
+    )
+    return scores, result
+
+
+def test_training_fits_colour_and_fruit_channel(scan_views: list[View]) -> None:
+    untrained, _ = _scores(scan_views, 1)
+    trained, result = _scores(scan_views, 300)
+    assert trained["psnr"] > untrained["psnr"] + 6.0  # measured: 21.3 -> 32.1 dB
+    assert trained["psnr"] > 28.0
+    assert trained["fruit_iou"] > 0.9 > untrained["fruit_iou"]
+    splat = result.splat
+    assert len(splat) == result.history[-1]["n_gaussians"] and len(splat) > 0
+    # Returned in the scan's frame (metres, fruit at the origin): within the fruit's size.
+    assert torch.linalg.norm(splat.means.mean(0)) < 0.02
+    assert torch.isfinite(splat.means).all()
+    assert splat.fruit_prob.median() > 0.7
+
+
+def test_densification_keeps_the_optimiser_state_aligned(scan_views: list[View]) -> None:
+    config = TrainConfig(sh_degree=1)
+    points = np.random.default_rng(0).normal(size=(50, 3)) * 0.05
+    state = _Trainable(initial_splat(points, np.full((50, 3), 0.5), config), config, "cpu")
+    loss = sum(p.sum() for p in state.params.values())
+    loss.backward()
+    state.optimizer.step()
+    clone = torch.zeros(50, dtype=torch.bool)
+    split = torch.zeros(50, dtype=torch.bool)
+    prune = torch.zeros(50, dtype=torch.bool)
+    clone[:5], split[5:10], prune[10:13] = True, True, True
+    state.grow_and_prune(clone, split, prune)
+    assert len(state) == 50 - 5 - 3 + 5 + 10
+    for group in state.optimizer.param_groups:
+        param = group["params"][0]
+        moments = state.optimizer.state[param]
+        assert moments["exp_avg"].shape == param.shape
+        assert param.shape[0] == len(state)
+    split_scale = state.params["log_scales"][-10:]
+    original = initial_splat(points, np.full((50, 3), 0.5), config).log_scales[5]
+    assert math.isclose(float(split_scale[0, 0]), float(original[0]) - math.log(1.6), abs_tol=1e-2)
