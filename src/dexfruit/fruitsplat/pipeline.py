@@ -25,7 +25,13 @@ from dexfruit.fruitsplat.masks import compute_masks, make_bruise_masker, make_fr
 from dexfruit.fruitsplat.ply import write_ply
 from dexfruit.fruitsplat.report import write_run_report
 from dexfruit.fruitsplat.sfm import estimate_poses
-from dexfruit.fruitsplat.train import TrainConfig, View, quick_config, train_splat
+from dexfruit.fruitsplat.train import (
+    TrainConfig,
+    View,
+    quick_config,
+    scene_frame,
+    train_splat,
+)
 
 T = TypeVar("T")
 
@@ -80,6 +86,28 @@ def _known_pose_frames(poses: Path, frames_dir: Path, max_size: int | None) -> l
         image.save(path)
         out.append(_scaled(cam, path, image.height, image.width))
     return out
+
+
+def upright(cameras: list[Camera]) -> list[Camera]:
+    """SfM's world frame is arbitrary: move the point the cameras look at to the origin and
+    turn the mean camera up-vector to +z (as nerfstudio's auto-orient), scale unchanged, so
+    that report views and the optional bounding box mean the same for every run."""
+    centre, _ = scene_frame(cameras)
+    up = np.mean([c.c2w[:3, 1] for c in cameras], axis=0)
+    up /= np.linalg.norm(up)
+    z = np.array([0.0, 0.0, 1.0])
+    axis, cos = np.cross(up, z), float(up @ z)
+    if np.linalg.norm(axis) < 1e-9:
+        rotation = np.eye(3) if cos > 0 else np.diag([1.0, -1.0, -1.0])
+    else:
+        k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        rotation = np.eye(3) + k + k @ k / (1 + cos)  # Rodrigues: turns `up` onto +z
+    transform = np.eye(4)
+    transform[:3, :3] = rotation
+    transform[:3, 3] = -rotation @ centre
+    return [
+        Camera(c.name, c.image_path, c.K, c.width, c.height, transform @ c.c2w) for c in cameras
+    ]
 
 
 def _read_mask(path: Path) -> np.ndarray:
@@ -140,7 +168,7 @@ def run(source: Path, out: Path, config: RunConfig, progress: bool = True) -> di
     if not config.poses:
         result = estimate_poses(frames, out / "sfm", [f for f, _ in masks], progress=progress)
         by_name = {f.stem: m for f, m in zip(frames, masks, strict=True)}
-        cameras = result.cameras
+        cameras = upright(result.cameras)
         masks = [by_name[c.name] for c in cameras]
         sfm_info |= {"registered": result.n_registered, "images": result.n_images}
     write_transforms(out / "transforms.json", cameras)  # the cameras of the frames used
