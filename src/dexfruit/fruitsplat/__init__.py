@@ -10,10 +10,13 @@ The pipeline, one module per stage (the `fruitsplat` command runs them in order)
     bruise_model.py  train an ultralytics YOLO segmentation model on labelled images
     rasterize/     Gaussian rasterization: our CPU kernel, gsplat on CUDA, a dense reference
     splat.py       the Gaussian parameters (the one container every stage passes around)
+    render.py      colour + fruit + bruise channels of a splat from one camera
     train.py       fit a splat to frames + masks (colour L1/D-SSIM + mask BCE)
+    evaluate.py    PSNR and mask IoU of rendered views
     ply.py         standard 3DGS PLY export with `fruit` and `bruise` properties
     analysis.py    bruise % (count-based, as the paper; and area-weighted)
-    report.py      before/after comparison, JSON + HTML
+    report.py      run pages and the before/after comparison, JSON + HTML
+    pipeline.py    `fruitsplat run`: all of the above in order; cli.py: the command
 
 It depends on nothing in `dexfruit.sim`: a user with a camera and a fruit needs no simulator.
 """
