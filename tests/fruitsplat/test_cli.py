@@ -122,3 +122,13 @@ def test_video_without_fruit_fails_clearly(
     assert code == 2
     assert "fruit" in err.lower()
     assert not (tmp_path / "out" / "report.json").exists()
+
+
+@pytest.mark.parametrize(
+    "command", [[], ["run"], ["compare"], ["train-bruise-model"], ["export-bruise-dataset"]]
+)
+def test_every_help_page_renders(command: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main([*command, "--help"])
+    assert exit_info.value.code == 0
+    assert "usage: fruitsplat" in capsys.readouterr().out

@@ -134,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     compare = sub.add_parser(
         "compare",
-        help="bruise % before vs after handling",
+        help="bruise %% before vs after handling",
         description="Compare two run folders; writes compare.json and compare.html.",
     )
     compare.add_argument("pre", type=Path, help="run folder of the fruit before handling")
