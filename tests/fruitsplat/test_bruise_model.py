@@ -109,3 +109,16 @@ def test_training_needs_a_dataset_and_an_architecture(tmp_path):
     (tmp_path / "d.yaml").write_text("path: .\n")
     with pytest.raises(FruitSplatError, match="architecture .yaml"):
         train_bruise_model(tmp_path / "d.yaml", tmp_path / "run", model="yolo11n-seg.pt")
+
+
+def test_ultralytics_leaves_pil_image_open_alone(tmp_path):
+    # ultralytics' own patch would try to pip-install pi-heif on any unreadable image.
+    from PIL import UnidentifiedImageError
+
+    from dexfruit.fruitsplat.bruise_model import ultralytics_offline
+
+    ultralytics_offline()
+    broken = tmp_path / "broken.png"
+    broken.write_bytes(b"not a png")
+    with pytest.raises(UnidentifiedImageError):
+        Image.open(broken)

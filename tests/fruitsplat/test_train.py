@@ -100,6 +100,6 @@ def test_densification_keeps_the_optimiser_state_aligned(scan_views: list[View])
         moments = state.optimizer.state[param]
         assert moments["exp_avg"].shape == param.shape
         assert param.shape[0] == len(state)
-    split_scale = state.params["log_scales"][-10:]
+    split_scale = state.params["log_scales"][-10:].detach()
     original = initial_splat(points, np.full((50, 3), 0.5), config).log_scales[5]
     assert math.isclose(float(split_scale[0, 0]), float(original[0]) - math.log(1.6), abs_tol=1e-2)

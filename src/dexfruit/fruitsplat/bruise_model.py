@@ -31,13 +31,19 @@ def ultralytics_offline() -> ModuleType:
     YOLO_OFFLINE stops its connectivity probe and downloads; YOLO_CONFIG_DIR (if the user
     set none) keeps its settings under ~/.cache/dexfruit; the Arial fonts its plots and
     dataset check would download are matplotlib's bundled DejaVu Sans. The variables only
-    take effect if ultralytics was not imported before in this process.
+    take effect if ultralytics was not imported before in this process. Importing
+    ultralytics also replaces `PIL.Image.open` process-wide with a wrapper that, on any
+    unreadable image, tries to pip-install pi-heif and then raises ModuleNotFoundError:
+    the original is put back, so bad images keep failing with PIL's own error.
     """
     os.environ.setdefault("YOLO_OFFLINE", "true")
     os.environ.setdefault("YOLO_CONFIG_DIR", str(Path.home() / ".cache" / "dexfruit"))
     import matplotlib
     import ultralytics
-    from ultralytics.utils import USER_CONFIG_DIR
+    from PIL import Image
+    from ultralytics.utils import USER_CONFIG_DIR, patches
+
+    Image.open = patches._image_open
 
     font = Path(matplotlib.get_data_path()) / "fonts" / "ttf" / "DejaVuSans.ttf"
     for name in ("Arial.ttf", "Arial.Unicode.ttf"):
