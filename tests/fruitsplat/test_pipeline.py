@@ -35,7 +35,7 @@ def test_upright_undoes_any_similarity_of_the_sfm_frame(seed: int, scale: float)
     transform[:3, :3] = scale * Rotation.random(random_state=seed).as_matrix()
     transform[:3, 3] = np.random.default_rng(seed).normal(size=3) * 5
     moved = [Camera(c.name, c.image_path, c.K, 8, 8, transform @ c.c2w) for c in _orbit()]
-    turned = upright(moved)
+    turned, _ = upright(moved)
     centre, _ = scene_frame(turned)
     assert np.allclose(centre, 0.0, atol=1e-6 * scale)
     up = np.mean([c.c2w[:3, 1] for c in turned], axis=0)

@@ -103,3 +103,20 @@ def test_densification_keeps_the_optimiser_state_aligned(scan_views: list[View])
     split_scale = state.params["log_scales"][-10:].detach()
     original = initial_splat(points, np.full((50, 3), 0.5), config).log_scales[5]
     assert math.isclose(float(split_scale[0, 0]), float(original[0]) - math.log(1.6), abs_tol=1e-2)
+
+
+def test_full_scene_mode_seeds_the_background_too(scan_views: list[View]) -> None:
+    config = quick_config(steps=120, init_gaussians=800, densify_start=1000, object_only=False)
+    result = train_splat(scan_views, config, progress=False)
+    assert len(result.splat) == 2 * 800  # hull seeds + as many random scene seeds
+    # The background seeds lie around the fruit, far beyond its ~3 cm radius.
+    assert torch.linalg.norm(result.splat.means, dim=1).max() > 0.1
+    scores = evaluate_views(
+        result.splat,
+        [v.camera for v in scan_views],
+        [v.image for v in scan_views],
+        None,
+        None,
+        background=tuple(result.background),
+    )
+    assert scores["psnr"] > 20.0

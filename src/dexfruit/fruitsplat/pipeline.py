@@ -88,10 +88,11 @@ def _known_pose_frames(poses: Path, frames_dir: Path, max_size: int | None) -> l
     return out
 
 
-def upright(cameras: list[Camera]) -> list[Camera]:
+def upright(cameras: list[Camera]) -> tuple[list[Camera], np.ndarray]:
     """SfM's world frame is arbitrary: move the point the cameras look at to the origin and
     turn the mean camera up-vector to +z (as nerfstudio's auto-orient), scale unchanged, so
-    that report views and the optional bounding box mean the same for every run."""
+    that report views and the optional bounding box mean the same for every run. Returns
+    the cameras and the 4x4 world transform applied."""
     centre, _ = scene_frame(cameras)
     up = np.mean([c.c2w[:3, 1] for c in cameras], axis=0)
     up /= np.linalg.norm(up)
@@ -105,9 +106,10 @@ def upright(cameras: list[Camera]) -> list[Camera]:
     transform = np.eye(4)
     transform[:3, :3] = rotation
     transform[:3, 3] = -rotation @ centre
-    return [
+    moved = [
         Camera(c.name, c.image_path, c.K, c.width, c.height, transform @ c.c2w) for c in cameras
     ]
+    return moved, transform
 
 
 def _read_mask(path: Path) -> np.ndarray:
@@ -165,17 +167,19 @@ def run(source: Path, out: Path, config: RunConfig, progress: bool = True) -> di
     )
     lap("masks")
     sfm_info: dict[str, Any] = {"poses": "known" if config.poses else "sfm"}
+    scene_points = None
     if not config.poses:
         result = estimate_poses(frames, out / "sfm", [f for f, _ in masks], progress=progress)
         by_name = {f.stem: m for f, m in zip(frames, masks, strict=True)}
-        cameras = upright(result.cameras)
+        cameras, transform = upright(result.cameras)
+        scene_points = (result.points @ transform[:3, :3].T + transform[:3, 3], result.colors)
         masks = [by_name[c.name] for c in cameras]
         sfm_info |= {"registered": result.n_registered, "images": result.n_images}
     write_transforms(out / "transforms.json", cameras)  # the cameras of the frames used
     lap("poses")
     views = load_views(cameras, masks)
     train_views, held_out = holdout_split(views, config.holdout_every)
-    trained = train_splat(train_views, config.train, progress)
+    trained = train_splat(train_views, config.train, progress, scene_points)
     lap("train")
     evaluation = _evaluate(trained, held_out or train_views, config)
     lap("evaluate")

@@ -428,8 +428,14 @@ def train_splat(
     views: list[View],
     config: TrainConfig | None = None,
     progress: bool = True,
+    scene_points: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> TrainResult:
-    """Fit a splat to `views` (cameras + images + fruit/bruise masks)."""
+    """Fit a splat to `views` (cameras + images + fruit/bruise masks).
+
+    The fruit is seeded from its masks' visual hull. With `object_only=False` the rest of
+    the scene is seeded from `scene_points` ((M, 3) points, (M, 3) uint8 colours in the
+    cameras' frame, e.g. SfM's), or without them from random points around the fruit.
+    """
     config = config or TrainConfig()
     if len(views) < 3:
         raise FruitSplatError(f"need at least 3 training views, got {len(views)}")
@@ -439,6 +445,17 @@ def train_splat(
     centre, scale = scene_frame([v.camera for v in views])
     viewmats_np = [normalised_viewmat(v.camera, centre, scale) for v in views]
     points, colours = visual_hull_points(views, viewmats_np, config.init_gaussians, rng)
+    if not config.object_only:
+        if scene_points is not None and len(scene_points[0]):
+            extra = (np.asarray(scene_points[0]) - centre) / scale
+            extra_colours = np.asarray(scene_points[1], dtype=np.float64) / 255.0
+        else:
+            direction = rng.normal(size=(config.init_gaussians, 3))
+            direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+            extra = direction * rng.uniform(0.0, 1.5, size=(config.init_gaussians, 1)) ** 0.5
+            extra_colours = rng.uniform(size=(config.init_gaussians, 3))
+        points = np.concatenate([points, extra])
+        colours = np.concatenate([colours, extra_colours])
     state = _Trainable(initial_splat(points, colours, config), config, device)
     backdrop = background_colour(views)
 
