@@ -32,6 +32,7 @@ from tqdm import tqdm
 from dexfruit.fruitsplat.cameras import Camera
 from dexfruit.fruitsplat.errors import FruitSplatError
 from dexfruit.fruitsplat.evaluate import psnr
+from dexfruit.fruitsplat.rasterize.projection import quat_to_rotmat
 from dexfruit.fruitsplat.render import render
 from dexfruit.fruitsplat.splat import SH_C0, GaussianSplat
 
@@ -359,9 +360,8 @@ class _Trainable:
         """Clone small, split large high-gradient Gaussians (2 samples, scales / 1.6), prune."""
         p = {k: v.detach() for k, v in self.params.items()}
         scales = p["log_scales"][split].exp()
-        quat = F.normalize(p["quats"][split], dim=-1)
         samples = torch.randn(2, len(scales), 3, device=scales.device) * scales
-        offsets = torch.einsum("nij,snj->sni", _rotation_matrices(quat), samples)
+        offsets = torch.einsum("nij,snj->sni", quat_to_rotmat(p["quats"][split]), samples)
         added: dict[str, list[torch.Tensor]] = {k: [v[clone]] for k, v in p.items()}
         for name, value in p.items():
             if name == "means":
@@ -384,24 +384,6 @@ class _Trainable:
         if state:
             state["exp_avg"].zero_()
             state["exp_avg_sq"].zero_()
-
-
-def _rotation_matrices(q: torch.Tensor) -> torch.Tensor:
-    w, x, y, z = q.unbind(-1)
-    return torch.stack(
-        [
-            1 - 2 * (y * y + z * z),
-            2 * (x * y - w * z),
-            2 * (x * z + w * y),
-            2 * (x * y + w * z),
-            1 - 2 * (x * x + z * z),
-            2 * (y * z - w * x),
-            2 * (x * z - w * y),
-            2 * (y * z + w * x),
-            1 - 2 * (x * x + y * y),
-        ],
-        dim=-1,
-    ).view(*q.shape[:-1], 3, 3)
 
 
 def _targets(view: View, config: TrainConfig) -> dict[str, np.ndarray]:
