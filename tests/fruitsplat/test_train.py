@@ -11,6 +11,7 @@ import torch
 from PIL import Image
 
 from dexfruit.fruitsplat.cameras import read_transforms
+from dexfruit.fruitsplat.errors import FruitSplatError
 from dexfruit.fruitsplat.evaluate import evaluate_views
 from dexfruit.fruitsplat.frames import load_image
 from dexfruit.fruitsplat.train import (
@@ -120,3 +121,9 @@ def test_full_scene_mode_seeds_the_background_too(scan_views: list[View]) -> Non
         background=tuple(result.background),
     )
     assert scores["psnr"] > 20.0
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the message on a CPU-only machine")
+def test_asking_for_cuda_without_a_gpu_fails_clearly(scan_views: list[View]) -> None:
+    with pytest.raises(FruitSplatError, match="no CUDA GPU"):
+        train_splat(scan_views, quick_config(steps=1, device="cuda"), progress=False)

@@ -422,6 +422,8 @@ def train_splat(
     if len(views) < 3:
         raise FruitSplatError(f"need at least 3 training views, got {len(views)}")
     device = torch.device(config.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise FruitSplatError("--device cuda was asked for, but torch sees no CUDA GPU here")
     rng = np.random.default_rng(config.seed)
     torch.manual_seed(config.seed)
     centre, scale = scene_frame([v.camera for v in views])
