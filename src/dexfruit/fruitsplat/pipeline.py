@@ -27,7 +27,9 @@ from dexfruit.fruitsplat.report import write_run_report
 from dexfruit.fruitsplat.sfm import estimate_poses
 from dexfruit.fruitsplat.train import (
     TrainConfig,
+    TrainResult,
     View,
+    keep_mask,
     quick_config,
     scene_frame,
     train_splat,
@@ -200,17 +202,12 @@ def run(source: Path, out: Path, config: RunConfig, progress: bool = True) -> di
     return json.loads((out / "report.json").read_text())
 
 
-def _evaluate(trained: Any, views: list[View], config: RunConfig) -> dict[str, Any]:
-    """PSNR on the training target's definition (object-only: backdrop outside the fruit
-    mask) and rendered-mask IoU against the 2D masks the run used."""
+def _evaluate(trained: TrainResult, views: list[View], config: RunConfig) -> dict[str, Any]:
+    """PSNR on the training target's definition (object-only: the backdrop colour outside
+    `keep_mask`) and rendered-mask IoU against the 2D masks the run used."""
     background = tuple(float(c) for c in trained.background)
-    images = []
-    for v in views:
-        image = v.image
-        if config.train.object_only:
-            keep = (v.fruit > 0.5)[..., None]
-            image = np.where(keep, image, np.asarray(background) * 255).astype(np.uint8)
-        images.append(image)
+    backdrop = np.round(np.asarray(background) * 255).astype(np.uint8)
+    images = [np.where(keep_mask(v, config.train)[..., None], v.image, backdrop) for v in views]
     return evaluate_views(
         trained.splat,
         [v.camera for v in views],

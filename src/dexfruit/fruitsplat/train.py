@@ -386,15 +386,19 @@ class _Trainable:
             state["exp_avg_sq"].zero_()
 
 
+def keep_mask(view: View, config: TrainConfig) -> np.ndarray:
+    """(H, W) bool: the pixels whose colour is a target (object-only: the dilated fruit
+    mask; the rest shows the background). Training and evaluation share it."""
+    if not config.object_only:
+        return np.ones(view.fruit.shape, dtype=bool)
+    return binary_dilation(view.fruit > 0.5, iterations=max(config.mask_dilation_px, 0))
+
+
 def _targets(view: View, config: TrainConfig) -> dict[str, np.ndarray]:
     """Colour target (fruit kept, the rest marked for background), fruit and bruise masks."""
-    image = view.image.astype(np.float32) / 255.0
-    if config.object_only:
-        keep = binary_dilation(view.fruit > 0.5, iterations=max(config.mask_dilation_px, 0))
-    else:
-        keep = np.ones(view.fruit.shape, dtype=bool)
+    keep = keep_mask(view, config)
     return {
-        "image": image,
+        "image": view.image.astype(np.float32) / 255.0,
         "keep": keep.astype(np.float32),
         "fruit": view.fruit.astype(np.float32),
         "bruise": view.bruise.astype(np.float32),
