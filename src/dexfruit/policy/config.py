@@ -174,7 +174,7 @@ def paper_config(**overrides: Any) -> PolicyConfig:
 def cpu_config(**overrides: Any) -> PolicyConfig:
     """A small model for a 2-core CPU: 64 px, narrow ResNet-10t encoders, 64-D features.
 
-    ~0.35-0.5 s per batch of 32 on the 2-core dev machine, so an epoch of 80
+    ~0.5 s per batch of 32 on the 2-core dev machine, so an epoch of 80
     demonstrations takes ~1.5 minutes (docs/policy.md); train tens of epochs for quality.
     """
     settings: dict[str, Any] = {
