@@ -8,9 +8,12 @@ import sys
 import time
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dexfruit.cli import main
 from dexfruit.data import EpisodeStore, store_info, validate_store
+from dexfruit.sim.collect import SmoothNoise
 
 ARGS = ["--fruit", "tomato", "--size", "small", "--image-size", "32", "--tactile-size", "32"]
 
@@ -100,3 +103,34 @@ def test_a_killed_collector_keeps_finished_episodes_and_resumes(tmp_path):
         assert list(store.episode_seed[:kept]) == seeds
         assert store.episode_seed[-1] > max(seeds)
         np.testing.assert_array_equal(store.get_episode(0)["pose"], first)
+
+
+@settings(max_examples=20, deadline=None)
+@given(std=st.floats(1e-4, 1e-2), seed=st.integers(0, 2**31))
+def test_dart_noise_has_its_std_and_fades_without_jumps_on_contact(std: float, seed: int):
+    noise = SmoothNoise(std, time_constant=0.5, dt=0.1, rng=np.random.default_rng(seed))
+    values = np.array([noise.step(touching=False) for _ in range(4000)])
+    assert 0.85 * std < values.std() < 1.15 * std
+    start = np.abs(noise.value).max()
+    faded = np.array([noise.step(touching=True) for _ in range(60)])
+    assert np.all(np.abs(np.diff(faded, axis=0)) <= start * 0.2 + 1e-12)  # smooth, no jump
+    assert np.abs(faded[-1]).max() < 1e-4 * start
+
+
+def test_dart_collect_records_expert_commands_from_states_off_the_path(tmp_path):
+    plain, noisy = tmp_path / "plain.zarr", tmp_path / "noisy.zarr"
+    for out, extra in ((plain, []), (noisy, ["--action-noise", "0.004"])):
+        common = ["--episodes", "1", "--seed", "5", "--out", str(out), "--no-progress"]
+        assert main(["collect", *ARGS, *common, *extra]) == 0
+    with EpisodeStore.open(plain) as a, EpisodeStore.open(noisy) as b:
+        assert b.attrs["collect"]["action_noise"] == 0.004
+        assert b.episode_info(0)["action_noise"] == 0.004
+        ep_a, ep_b = a.get_episode(0), b.get_episode(0)
+    # Free-space steps (no contact): the wrist is off the commanded path by the noise.
+    free_a = ep_a["contact_energy"].max(axis=1) < 200
+    free_b = ep_b["contact_energy"].max(axis=1) < 200
+    off = np.abs(ep_b["pose"][free_b, :3] - ep_b["action"][free_b, :3])
+    gap = np.abs(ep_a["pose"][free_a, :3] - ep_a["action"][free_a, :3])
+    assert np.median(off[:, [0, 2]]) > np.median(gap[:, [0, 2]]) + 0.001
+    # Never along the jaw axis (world y for the top-down grasp): that would tip the fruit.
+    assert np.median(off[:, 1]) < np.median(gap[:, 1]) + 0.0005

@@ -144,6 +144,7 @@ def _collect(args: argparse.Namespace) -> int:
         image_size=args.image_size,
         tactile_size=args.tactile_size,
         keep_failed=args.keep_failed,
+        action_noise=args.action_noise,
     )
     summary = collect(config, args.out, progress=not args.no_progress)
     if args.json:
@@ -339,6 +340,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--keep-failed",
         action="store_true",
         help="also keep failed demos (flagged in meta/episode_success)",
+    )
+    p.add_argument(
+        "--action-noise",
+        type=float,
+        default=0.0,
+        metavar="METRES",
+        help="DART: push the executed wrist position off the expert's path by smooth noise "
+        "of this std (e.g. 0.004) and record the expert's corrections; teaches a cloned "
+        "policy to recover from its own drift (default: %(default)s, plain demos)",
     )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-progress", action="store_true")

@@ -6,6 +6,11 @@ The demonstrator is the tactile grasp with a person's variability
 policy will see (wrist and tactile images, the measured pose) and what the expert
 commanded (the 10-D action), plus contact force, bruise fraction and success.
 
+With ``action_noise`` the wrist is pushed off the expert's path by smooth noise while
+the expert's own commands are recorded (DART, Laskey et al. 2017): the store then
+holds states a little off the demonstrated path labelled with the way back, which a
+cloned policy needs so that its small errors do not compound into a knocked-off fruit.
+
 Episodes are written only when finished, through the store's crash-safe append, so
 a killed run keeps every finished episode; running the same command again resumes
 after the last stored episode's seed.
@@ -21,8 +26,9 @@ import numpy as np
 from tqdm import tqdm
 
 from dexfruit.data.store import EpisodeStore, KeySpec, StoreConfig, store_info
-from dexfruit.sim.controllers import expert
+from dexfruit.sim.controllers import expert, obs_rotation
 from dexfruit.sim.env import PickPlaceEnv
+from dexfruit.tactile import TAU, tactile_energy
 
 EXTRA_KEYS = {
     "contact_force": KeySpec("float32", (2,)),
@@ -46,9 +52,34 @@ class CollectConfig:
     max_steps: int = 200
     max_attempts_factor: float = 2.0
     """Give up after this many attempts per requested episode."""
+    action_noise: float = 0.0
+    """Std (m) of the smooth noise added to the executed wrist position (DART), across the
+    jaw axis only; the recorded action stays the expert's command. 0 = plain demos."""
+    noise_time_constant: float = 0.5
+    """Correlation time (s) of that noise: slow drifts like a policy's, not jitter."""
 
 
-def _record_episode(env: PickPlaceEnv, controller, seed: int, size: str, rng):
+class SmoothNoise:
+    """First-order (Ornstein-Uhlenbeck) noise with stationary std ``std`` per axis.
+
+    Off (decaying smoothly to zero, never jumping) while a finger touches the fruit: a
+    push then would knock the fruit off its cradle and teach nothing.
+    """
+
+    def __init__(self, std: float, time_constant: float, dt: float, rng: np.random.Generator):
+        self.std, self.keep, self.rng = std, float(np.exp(-dt / time_constant)), rng
+        self.value = rng.normal(0.0, std, 3) if std > 0 else np.zeros(3)
+
+    def step(self, touching: bool) -> np.ndarray:
+        if self.std > 0:
+            fresh = self.rng.normal(0.0, self.std, 3)
+            self.value = self.keep * self.value
+            if not touching:
+                self.value += np.sqrt(1 - self.keep**2) * fresh
+        return self.value
+
+
+def _record_episode(env: PickPlaceEnv, controller, seed: int, size: str, rng, noise: SmoothNoise):
     obs, info = env.reset(seed=seed, options={"size": size})
     controller.reset(obs, info, rng)
     references = {k: obs[f"{k}_ref"] for k in ("tactile_left", "tactile_right")}
@@ -60,7 +91,15 @@ def _record_episode(env: PickPlaceEnv, controller, seed: int, size: str, rng):
         for key in ("wrist_rgb", "tactile_left", "tactile_right", "pose"):
             steps[key].append(obs[key])
         steps["action"].append(action)
-        obs, _, terminated, truncated, info = env.step(action)
+        executed = action.copy()
+        touching = any(
+            tactile_energy(obs[f"tactile_{s}"], obs[f"tactile_{s}_ref"]) >= TAU
+            for s in ("left", "right")
+        )
+        push = noise.step(touching)
+        jaw = obs_rotation(obs)[:, 1]  # never along the jaw axis: that pushes the fruit over
+        executed[:3] += push - push.dot(jaw) * jaw
+        obs, _, terminated, truncated, info = env.step(executed)
         steps["contact_force"].append(info["contact_force"])
         steps["bruise_fraction"].append(info["bruise_fraction"])
         steps["is_success"].append(info["is_success"])
@@ -76,6 +115,7 @@ def _record_episode(env: PickPlaceEnv, controller, seed: int, size: str, rng):
         "bruise_pct": 100.0 * info["bruise_fraction"],
         "dropped": bool(info["dropped"]),
         "steps": len(episode["pose"]),
+        "action_noise": noise.std,
     }
     return episode, references, record
 
@@ -136,7 +176,13 @@ def collect(config: CollectConfig, out: str | Path, progress: bool = True) -> di
         seed = config.seed + attempts
         rng = np.random.default_rng([seed, 7])
         size = sizes[int(rng.integers(len(sizes)))]
-        episode, references, record = _record_episode(env, controller, seed, size, rng)
+        noise = SmoothNoise(
+            config.action_noise,
+            config.noise_time_constant,
+            1.0 / env.config.control_hz,
+            np.random.default_rng([seed, 11]),
+        )
+        episode, references, record = _record_episode(env, controller, seed, size, rng, noise)
         attempts += 1
         successes += record["success"]
         if record["success"] or config.keep_failed:
