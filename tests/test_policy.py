@@ -346,3 +346,30 @@ def test_train_checkpoint_resume_and_load(store_path: str, tmp_path) -> None:
         DiffusionPolicy.compute_loss = original  # type: ignore[method-assign]
     assert (out / "checkpoints" / "last").resolve().name == "epoch_0003"
     Policy.load(out / "checkpoints" / "last").predict(history)  # still a complete checkpoint
+
+
+def test_warm_start_copies_the_donor_weights_and_refuses_another_network(
+    store_path: str, tmp_path
+) -> None:
+    donor = train(
+        tiny_config(variant="touch", epochs=1), store_path, tmp_path / "a", progress=False
+    )
+    # lr 0: the new run's weights stay the donor's, so its policy must act as the donor's.
+    still = tiny_config(variant="touch", epochs=1, lr=0.0, warmup_steps=0)
+    last = train(still, store_path, tmp_path / "b", progress=False, init_from=donor)
+    episode, refs = _episode(2)
+    history = _obs_history(episode, refs, [3, 4])
+    noise = torch.randn(1, still.horizon, 10, generator=torch.Generator().manual_seed(1))
+    np.testing.assert_allclose(
+        Policy.load(last).predict_chunk(history, noise),
+        Policy.load(donor).predict_chunk(history, noise),
+        atol=1e-5,
+    )
+    assert PolicyConfig.load(last / "config.json").extra["init_from"] == str(donor.resolve())
+    with pytest.raises(CheckpointError, match="not the requested 'vision'"):
+        train(tiny_config(variant="vision"), store_path, tmp_path / "c", init_from=donor)
+    with pytest.raises(CheckpointError, match="kernel_size"):
+        wider = tiny_config(variant="touch", kernel_size=3)
+        train(wider, store_path, tmp_path / "d", init_from=donor)
+    with pytest.raises(ValueError, match="resume"):
+        train(still, store_path, tmp_path / "b", resume=True, init_from=donor)

@@ -219,5 +219,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-size", type=int, help="override the profile's batch size")
     parser.add_argument("--num-workers", type=int, help="DataLoader workers (default 0)")
     parser.add_argument("--seed", type=int, help="override the seed (default 42)")
+    parser.add_argument("--lr", type=float, help="override the peak learning rate (3e-4)")
+    parser.add_argument("--warmup-steps", type=int, help="override the profile's warm-up steps")
     parser.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/last")
+    parser.add_argument(
+        "--init-from",
+        metavar="RUN_DIR",
+        help="warm start: begin from another run's EMA weights (same variant and network) "
+        "with a fresh optimiser and schedule and normalisers fitted on --data, e.g. to "
+        "fine-tune on a larger store",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -5,6 +5,8 @@ episodes, trains with AdamW + cosine warm-up and an EMA copy (Diffusion Policy's
 validates the EMA weights every ``val_every`` epochs, logs to TensorBoard (``out/tb``) and
 ``out/metrics.csv`` and writes ``out/checkpoints/epoch_NNNN`` + ``last`` every epoch
 (periodic ones are kept). A non-finite loss stops the run; ``last`` stays the last good one.
+``init_from`` warm-starts a new run from another run's EMA weights (e.g. to fine-tune on a
+larger store) with a fresh optimiser, schedule and normalisers fitted on the new data.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from tqdm import tqdm
 from dexfruit.policy.checkpoint import (
     LAST,
     CheckpointError,
+    load_model,
     load_train_state,
     read_meta,
     save_checkpoint,
@@ -102,6 +105,39 @@ def _check_resumable(saved: PolicyConfig, requested: PolicyConfig) -> None:
         raise CheckpointError(f"cannot resume: config fields {changed} differ from the run's")
 
 
+ARCHITECTURE_FREE = RESUMABLE_CHANGES | {
+    "lr",
+    "betas",
+    "weight_decay",
+    "warmup_steps",
+    "batch_size",
+    "seed",
+    "val_ratio",
+    "augment",
+    "profile",
+}
+"""Config fields a warm start (`init_from`) may change: training, not the network."""
+
+
+def _warm_start(model: DiffusionPolicy, source: str | Path) -> None:
+    """Copy another run's EMA weights into ``model``, keeping ``model``'s own normalisers."""
+    donor, _ = load_model(source, variant=model.config.variant)
+    old, new = donor.config.to_dict(), model.config.to_dict()
+    changed = sorted(k for k in old if old[k] != new[k] and k not in ARCHITECTURE_FREE)
+    if changed:
+        raise CheckpointError(
+            f"cannot initialise from {source}: its config differs in {changed} "
+            "(a warm start needs the same network)"
+        )
+    weights = {k: v for k, v in donor.state_dict().items() if "_normalizer." not in k}
+    result = model.load_state_dict(weights, strict=False)
+    missing = [k for k in result.missing_keys if "_normalizer." not in k]
+    if missing or result.unexpected_keys:
+        raise CheckpointError(
+            f"{source} does not fit this network: {missing or result.unexpected_keys}"
+        )
+
+
 def _to_device(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
     return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
 
@@ -158,6 +194,7 @@ def train(
     out_dir: str | Path,
     resume: bool = False,
     progress: bool = True,
+    init_from: str | Path | None = None,
 ) -> Path:
     """Train a policy on the store at ``data_path``; return the path of ``last``.
 
@@ -180,6 +217,11 @@ def train(
     model.pose_normalizer.fit(lowdim["pose"])
     model.action_normalizer.fit(lowdim["action"])
     start_epoch, state = 0, None
+    if init_from is not None and resume:
+        raise ValueError("choose one of resume (this run) and init_from (another run)")
+    if init_from is not None:
+        _warm_start(model, init_from)
+        config.extra = {**config.extra, "init_from": str(Path(init_from).resolve())}
     if resume:
         last = ckpt_dir / LAST
         meta = read_meta(last)
@@ -287,9 +329,18 @@ def run_from_args(args: argparse.Namespace) -> int:
         "batch_size": args.batch_size,
         "num_workers": args.num_workers,
         "seed": args.seed,
+        "lr": args.lr,
+        "warmup_steps": args.warmup_steps,
     }
     config = make_config(args.profile, **{k: v for k, v in overrides.items() if v is not None})
-    last = train(config, args.data, args.out, resume=args.resume, progress=not args.no_progress)
+    last = train(
+        config,
+        args.data,
+        args.out,
+        resume=args.resume,
+        progress=not args.no_progress,
+        init_from=args.init_from,
+    )
     print(f"last checkpoint: {last.resolve()}")
     return 0
 
