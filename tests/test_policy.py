@@ -366,6 +366,11 @@ def test_warm_start_copies_the_donor_weights_and_refuses_another_network(
         atol=1e-5,
     )
     assert PolicyConfig.load(last / "config.json").extra["init_from"] == str(donor.resolve())
+    more = tiny_config(variant="touch", epochs=2, lr=0.0, warmup_steps=0)
+    train(more, store_path, tmp_path / "b", resume=True, progress=False)  # keeps the provenance
+    assert PolicyConfig.load(tmp_path / "b" / "config.json").extra["init_from"] == str(
+        donor.resolve()
+    )
     with pytest.raises(CheckpointError, match="not the requested 'vision'"):
         train(tiny_config(variant="vision"), store_path, tmp_path / "c", init_from=donor)
     with pytest.raises(CheckpointError, match="kernel_size"):

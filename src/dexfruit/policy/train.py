@@ -225,7 +225,9 @@ def train(
     if resume:
         last = ckpt_dir / LAST
         meta = read_meta(last)
-        _check_resumable(PolicyConfig.load(last / "config.json"), config)
+        saved = PolicyConfig.load(last / "config.json")
+        _check_resumable(saved, config)
+        config.extra = {**saved.extra, **config.extra}  # keep e.g. init_from on resume
         if meta["fingerprint"]["schema_hash"] != fingerprint["schema_hash"]:
             raise CheckpointError(f"cannot resume: {data_path} has another layout than the run's")
         model.load_state_dict(load_file(last / "model.safetensors"))
