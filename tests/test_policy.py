@@ -259,6 +259,23 @@ def test_fast_and_naive_inference_agree(gate: str) -> None:
             np.testing.assert_allclose(a, b, atol=1e-4)
 
 
+def test_several_samples_give_the_median_of_single_draws() -> None:
+    config = tiny_config(variant="vision_touch")
+    torch.manual_seed(0)
+    model = DiffusionPolicy(config)
+    episode, refs = _episode(1)
+    history = _obs_history(episode, refs, [4, 5])
+    noise = torch.randn(5, config.horizon, 10, generator=torch.Generator().manual_seed(2))
+    single = Policy(model)
+    draws = np.stack([single.predict_chunk(history, noise[i : i + 1]) for i in range(5)])
+    np.testing.assert_allclose(
+        Policy(model, samples=5).predict_chunk(history, noise), np.median(draws, 0), atol=1e-5
+    )
+    assert Policy(model, samples=5).predict(history).shape == (config.n_action_steps, 10)
+    with pytest.raises(ValueError, match="samples"):
+        Policy(model, samples=0)
+
+
 def test_augmentation_is_on_in_training_only() -> None:
     config = tiny_config(variant="vision_touch")
     torch.manual_seed(0)

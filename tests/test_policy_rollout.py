@@ -63,6 +63,8 @@ def test_rollout_runs_a_checkpoint_in_the_simulator(run_dir, capsys):
             "32",
             "--max-steps",
             "12",
+            "--samples",
+            "3",
             "--json",
             "--no-progress",
         ]
@@ -72,6 +74,7 @@ def test_rollout_runs_a_checkpoint_in_the_simulator(run_dir, capsys):
     for key in ("success_rate", "drop_rate", "bruise_pct", "stiffness_pct", "steps_per_second"):
         assert key in report
     assert report["config"]["checkpoint"] == str(run_dir)
+    assert report["config"]["samples"] == 3
 
 
 def test_policy_rollouts_are_reproducible_and_latency_drops_actions(run_dir):

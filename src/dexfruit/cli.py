@@ -28,6 +28,7 @@ def _rollout(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         checkpoint=args.checkpoint,
         latency_steps=args.latency_steps,
+        samples=args.samples,
     )
     report = run_rollouts(config, video_path=args.video, progress=not args.no_progress)
     if not args.episodes_detail:
@@ -247,6 +248,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=0,
         help="with --checkpoint: drop this many actions at the start of each chunk "
         "(the paper's execution-latency rule)",
+    )
+    p.add_argument(
+        "--samples",
+        type=int,
+        default=1,
+        metavar="K",
+        help="with --checkpoint: draw K action chunks per prediction and execute their "
+        "element-wise median (robust to single draws that stray; default: %(default)s)",
     )
     p.add_argument("--fruit", choices=FRUITS, default="strawberry")
     p.add_argument(

@@ -39,6 +39,8 @@ class RolloutConfig:
     """A trained policy's run directory or checkpoint; replaces `controller`."""
     latency_steps: int = 0
     """Actions dropped at the start of each predicted chunk (the paper's latency rule)."""
+    samples: int = 1
+    """Policy chunks drawn per prediction; their element-wise median is executed."""
 
 
 def make_controller(config: RolloutConfig, catalogue, spec):
@@ -52,7 +54,8 @@ def make_controller(config: RolloutConfig, catalogue, spec):
     from dexfruit.evaluation.policy_controller import PolicyController
     from dexfruit.policy import Policy
 
-    return PolicyController(Policy.load(config.checkpoint, seed=config.seed), config.latency_steps)
+    policy = Policy.load(config.checkpoint, seed=config.seed, samples=config.samples)
+    return PolicyController(policy, config.latency_steps)
 
 
 def video_frame(obs: dict) -> np.ndarray:

@@ -22,6 +22,10 @@ class Policy:
     ``tactile_left``, ``tactile_right``, ``tactile_left_ref``, ``tactile_right_ref``
     (uint8 HxWx3 RGB) and ``pose`` (10,)) and returns the ``n_action_steps`` actions to
     execute, (n_action_steps, 10) float64 in real units.
+
+    ``samples`` > 1 draws that many chunks per call and returns their element-wise median:
+    the median of K draws keeps the distribution's mode when a few samples stray to another
+    phase of the task (on the CPU profile, single draws stray by up to 4 cm; BENCHMARKS.md).
     """
 
     def __init__(
@@ -30,7 +34,11 @@ class Policy:
         fingerprint: Mapping[str, Any] | None = None,
         seed: int = 0,
         fast: bool = True,
+        samples: int = 1,
     ) -> None:
+        if samples < 1:
+            raise ValueError(f"samples must be at least 1, got {samples}")
+        self.samples = samples
         self.model = model.eval().requires_grad_(False)
         self.model.cache_blank_features = True  # weights are frozen from here on
         self.config = model.config
@@ -41,14 +49,19 @@ class Policy:
 
     @classmethod
     def load(
-        cls, path: str | Path, variant: str | None = None, seed: int = 0, fast: bool = True
+        cls,
+        path: str | Path,
+        variant: str | None = None,
+        seed: int = 0,
+        fast: bool = True,
+        samples: int = 1,
     ) -> Policy:
         """Load a checkpoint directory (or a run's ``checkpoints/last``) with EMA weights.
 
         ``variant``, when given, must match the checkpoint's (else `CheckpointError`).
         """
         model, meta = load_model(path, variant=variant)
-        return cls(model, meta.get("fingerprint"), seed=seed, fast=fast)
+        return cls(model, meta.get("fingerprint"), seed=seed, fast=fast, samples=samples)
 
     def reset(self, seed: int | None = None) -> None:
         """Start of an episode: reseed the sampling noise (same seed -> same actions)."""
@@ -77,13 +90,20 @@ class Policy:
     def predict_chunk(
         self, obs_history: Sequence[Mapping[str, np.ndarray]], noise: torch.Tensor | None = None
     ) -> np.ndarray:
-        """The whole predicted horizon, (horizon, 10) float64 in real units."""
-        shape = (1, self.config.horizon, POSE_DIM)
+        """The whole predicted horizon, (horizon, 10) float64 in real units.
+
+        ``noise``: (samples, horizon, 10) initial noise (drawn from the policy's generator
+        when None); with several samples the result is their element-wise median.
+        """
+        shape = (self.samples, self.config.horizon, POSE_DIM)
         if noise is None:
             noise = torch.randn(shape, generator=self.generator)
+        batch = self.batch(obs_history)
+        if len(noise) > 1:
+            batch = {k: v.expand(len(noise), *v.shape[1:]) for k, v in batch.items()}
         with torch.inference_mode():
-            actions = self.model.sample(self.batch(obs_history), noise, fast=self.fast)
-        return actions[0].double().numpy()
+            actions = self.model.sample(batch, noise, fast=self.fast)
+        return np.median(actions.double().numpy(), axis=0)
 
     def predict(
         self, obs_history: Sequence[Mapping[str, np.ndarray]], noise: torch.Tensor | None = None
