@@ -98,11 +98,8 @@ class Policy:
         shape = (self.samples, self.config.horizon, POSE_DIM)
         if noise is None:
             noise = torch.randn(shape, generator=self.generator)
-        batch = self.batch(obs_history)
-        if len(noise) > 1:
-            batch = {k: v.expand(len(noise), *v.shape[1:]) for k, v in batch.items()}
         with torch.inference_mode():
-            actions = self.model.sample(batch, noise, fast=self.fast)
+            actions = self.model.sample(self.batch(obs_history), noise, fast=self.fast)
         return np.median(actions.double().numpy(), axis=0)
 
     def predict(

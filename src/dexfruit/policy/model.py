@@ -454,12 +454,17 @@ class DiffusionPolicy(nn.Module):
     ) -> torch.Tensor:
         """DDIM from ``noise`` (B, horizon, 10) to an action chunk in real units.
 
+        A batch of one observation window is shared by all B noise draws (the encoders
+        run once).
+
         ``fast`` computes the FiLM condition terms once per chunk, the step terms of all
         timesteps in one batch, and runs each encoder once on all its frames; ``fast=False``
         is the straightforward reference (same outputs to float rounding).
         """
         scheduler = self._inference_scheduler()
         cond = self.global_condition(batch, fast=fast)
+        if len(cond) == 1:
+            cond = cond.expand(len(noise), -1)
         x = noise
         if fast:
             cond_terms = self.unet.film_cond_terms(cond)

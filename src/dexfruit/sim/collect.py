@@ -28,7 +28,7 @@ from tqdm import tqdm
 from dexfruit.data.store import EpisodeStore, KeySpec, StoreConfig, store_info
 from dexfruit.sim.controllers import expert, obs_rotation
 from dexfruit.sim.env import PickPlaceEnv
-from dexfruit.tactile import TAU, tactile_energy
+from dexfruit.tactile import TAU
 
 EXTRA_KEYS = {
     "contact_force": KeySpec("float32", (2,)),
@@ -92,11 +92,7 @@ def _record_episode(env: PickPlaceEnv, controller, seed: int, size: str, rng, no
             steps[key].append(obs[key])
         steps["action"].append(action)
         executed = action.copy()
-        touching = any(
-            tactile_energy(obs[f"tactile_{s}"], obs[f"tactile_{s}_ref"]) >= TAU
-            for s in ("left", "right")
-        )
-        push = noise.step(touching)
+        push = noise.step(touching=bool((info["tactile_energy"] >= TAU).any()))
         jaw = obs_rotation(obs)[:, 1]  # never along the jaw axis: that pushes the fruit over
         executed[:3] += push - push.dot(jaw) * jaw
         obs, _, terminated, truncated, info = env.step(executed)
