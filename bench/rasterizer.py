@@ -19,6 +19,9 @@ import os
 import platform
 import time
 
+import dexfruit.fruitsplat  # noqa: F401  first: it sets OMP_WAIT_POLICY before torch loads
+
+# isort: split
 import numba
 import torch
 
@@ -82,6 +85,7 @@ def main() -> None:
     numba_threads = min(args.threads, numba.config.NUMBA_NUM_THREADS)
     print(f"machine={platform.processor() or platform.machine()} cores={os.cpu_count()}")
     print(f"torch_threads={args.threads} numba_threads={numba_threads}")
+    print(f"omp_wait_policy={os.environ.get('OMP_WAIT_POLICY', 'default')}")
     params, viewmat, K = fruit_scene(args.gaussians, args.size)
     target = torch.rand(args.size, args.size, 5, generator=torch.Generator().manual_seed(1))
     print(f"gaussians={args.gaussians} image={args.size}x{args.size} channels=5")

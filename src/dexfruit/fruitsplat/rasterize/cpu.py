@@ -4,8 +4,9 @@ Why our own kernel: gsplat's rasterizer is CUDA only (on CPU it tries to JIT-com
 CUDA extension), taichi-splatting needs GPU shared memory, and the Warp-based rasterizers
 refuse CPU tensors. A pure-torch tiled version reached ~0.6 it/s at 20k Gaussians; numba
 gives compiled, parallel loops with no build step. bench/rasterizer.py (20k Gaussians,
-128x128, 5 channels, forward + backward, one thread on the shared 2-core box): ~11-13 it/s,
-against 0.008 it/s for the dense torch reference.
+128x128, 5 channels, forward + backward, 2 threads on the 2-core box): ~26 it/s, ~1300x
+the dense torch reference (with torch's OpenMP workers waiting passively, which
+dexfruit.fruitsplat sets up: see its __init__).
 
 The algorithm is 3DGS's: bin Gaussians into 16x16 tiles, keep each tile's list nearest
 first, blend front to back with early stop, and in the backward pass walk each pixel's list
