@@ -6,7 +6,8 @@ pycolmap poses, then scores the held-out frames against the simulator's ground t
 PSNR, rendered fruit and bruise mask IoU, and both bruise % metrics against the true
 bruised surface %. Prints one line per run and writes OUT/accuracy.json.
 
-    python bench/fruitsplat_accuracy.py --out outputs/fruitsplat-accuracy [--quick]
+    python bench/fruitsplat_accuracy.py --out outputs/fruitsplat-accuracy \
+        [--bruise-masks unet:runs/bruise-unet]
 """
 
 from __future__ import annotations
@@ -78,13 +79,18 @@ def main() -> None:
     parser.add_argument("--steps", type=int, help="training steps (default: the quick setting)")
     parser.add_argument("--poses", default="known,sfm", help="comma list of known, sfm")
     parser.add_argument("--conditions", default="fresh,damaged")
+    parser.add_argument(
+        "--bruise-masks", default="colour", help="bruise masker spec, as `fruitsplat run`'s"
+    )
     args = parser.parse_args()
 
     config = quick_run_config(n_frames=args.frames, blur_drop=0.0)
+    config = replace(config, bruise_masks=args.bruise_masks)
     if args.steps:
         config = replace(config, train=replace(config.train, steps=args.steps))
     print(
         f"machine={platform.processor() or platform.machine()} python={platform.python_version()}"
+        f" bruise_masks={args.bruise_masks}"
     )
     results = []
     for condition in args.conditions.split(","):

@@ -1,5 +1,8 @@
-"""The YOLO bruise model: dataset export from scans, offline training, use as a masker."""
+"""The learned bruise models (YOLO and the U-Net): data from scans, offline training, use as
+maskers."""
 
+import json
+import shutil
 import sys
 import time
 
@@ -9,9 +12,16 @@ import pytest
 from PIL import Image
 
 from dexfruit.fruitsplat.bruise_model import export_yolo_dataset, train_bruise_model
+from dexfruit.fruitsplat.bruise_unet import CONFIG, WEIGHTS, UnetConfig, train_bruise_unet
+from dexfruit.fruitsplat.cli import main as fruitsplat_main
 from dexfruit.fruitsplat.errors import FruitSplatError
 from dexfruit.fruitsplat.frames import load_image
-from dexfruit.fruitsplat.masks import ColourFruitMasker, YoloBruiseMasker
+from dexfruit.fruitsplat.masks import (
+    ColourFruitMasker,
+    UnetBruiseMasker,
+    YoloBruiseMasker,
+    make_bruise_masker,
+)
 from dexfruit.sim.scan import ScanConfig, scan_fruit
 
 _NETWORK: list[tuple] = []
@@ -122,3 +132,72 @@ def test_ultralytics_leaves_pil_image_open_alone(tmp_path):
     broken.write_bytes(b"not a png")
     with pytest.raises(UnidentifiedImageError):
         Image.open(broken)
+
+
+def test_unet_trains_offline_on_scans_and_masks_frames_of_any_size(scans, tmp_path):
+    config = UnetConfig(crop=48, steps=40, batch=4, val_share=0.5)
+    _watch_network(True)
+    try:
+        record = train_bruise_unet(
+            [scans / "damaged", scans / "fresh"], tmp_path / "unet", config, "cpu", False
+        )
+        masker = make_bruise_masker(f"unet:{tmp_path / 'unet'}")
+    finally:
+        _watch_network(False)
+    assert _NETWORK == [], f"network use during training: {_NETWORK[:3]}"
+    assert isinstance(masker, UnetBruiseMasker)
+    assert record["train_scans"] == ["damaged"] and record["val_scans"] == ["fresh"]
+    assert record["loss_last"] < 0.7 * record["loss_first"]
+    assert 0.0 <= record["val_iou"] <= 1.0
+    saved = json.loads((tmp_path / "unet" / CONFIG).read_text())
+    assert saved["config"]["steps"] == 40 and saved["config"]["fruit_diameter"] > 10
+    image = load_image(scans / "damaged" / "images" / "frame_00003.png")
+    fruit = ColourFruitMasker()(image)
+    for frame, body in ((image, fruit), (_resize(image, 100, 90), _resize(fruit, 100, 90))):
+        mask = masker(frame, body)
+        assert mask.shape == frame.shape[:2] and mask.dtype == np.float32
+        assert mask.min() >= 0.0 and mask.max() <= 1.0
+        assert not mask[body < 0.5].any()
+    assert masker.describe()["kind"] == "unet-bruise"
+
+
+def _resize(array: np.ndarray, width: int, height: int) -> np.ndarray:
+    return cv2.resize(array, (width, height), interpolation=cv2.INTER_NEAREST)
+
+
+def test_unet_command_wires_its_options(scans, tmp_path, capsys):
+    out = tmp_path / "unet"
+    argv = ["train-bruise-unet", str(scans / "damaged"), "--out", str(out), "--steps", "2"]
+    assert fruitsplat_main([*argv, "--no-progress", "--device", "cpu"]) == 0
+    assert f"--bruise-masks unet:{out}" in capsys.readouterr().out
+    assert (out / WEIGHTS).is_file()
+    assert json.loads((out / CONFIG).read_text())["val_iou"] is None  # one scan: none held out
+
+
+def test_unet_refuses_unlabelled_scans_and_broken_models(scans, tmp_path, capsys):
+    (tmp_path / "scan" / "images").mkdir(parents=True)
+    Image.fromarray(np.zeros((8, 8, 3), np.uint8)).save(tmp_path / "scan/images/frame_00000.png")
+    with pytest.raises(FruitSplatError, match="has no bruise mask"):
+        train_bruise_unet([tmp_path / "scan"], tmp_path / "unet")
+    assert fruitsplat_main(["train-bruise-unet", str(tmp_path / "scan"), "--out", "x"]) == 2
+    assert "no bruise mask" in capsys.readouterr().err
+    with pytest.raises(FruitSplatError, match="train-bruise-unet"):
+        UnetBruiseMasker(tmp_path / "nothing")
+    model = tmp_path / "model"
+    train_bruise_unet(
+        [scans / "damaged"], model, UnetConfig(crop=32, steps=1, batch=2), "cpu", False
+    )
+    broken = tmp_path / "broken"
+    shutil.copytree(model, broken)
+    (broken / WEIGHTS).write_bytes(b"truncated")
+    with pytest.raises(FruitSplatError, match="unreadable or does not fit"):
+        UnetBruiseMasker(broken)
+    record = json.loads((model / CONFIG).read_text())
+    record["config"]["decoder_channels"] = [8, 8, 8]
+    (broken / CONFIG).write_text(json.dumps(record))
+    shutil.copyfile(model / WEIGHTS, broken / WEIGHTS)
+    with pytest.raises(FruitSplatError, match="does not fit the network"):
+        UnetBruiseMasker(broken)
+    (broken / CONFIG).write_text(json.dumps({"kind": "something-else"}))
+    with pytest.raises(FruitSplatError, match="not a bruise-unet"):
+        UnetBruiseMasker(broken)

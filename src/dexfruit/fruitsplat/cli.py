@@ -74,6 +74,21 @@ def _train_bruise_model(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_bruise_unet(args: argparse.Namespace) -> int:
+    from dexfruit.fruitsplat.bruise_unet import UnetConfig, train_bruise_unet
+
+    config = UnetConfig(steps=args.steps, val_share=args.val_share, seed=args.seed)
+    record = train_bruise_unet(args.scans, args.out, config, args.device, not args.no_progress)
+    val = record["val_iou"]
+    print(
+        f"bruise U-Net in {args.out}: loss {record['loss_first']:.3f} -> "
+        f"{record['loss_last']:.3f}, held-out IoU "
+        + (f"{val:.3f} on {', '.join(record['val_scans'])}" if val is not None else "not measured")
+    )
+    print(f"use: fruitsplat run VIDEO --bruise-masks unet:{args.out}")
+    return 0
+
+
 def _export_bruise_dataset(args: argparse.Namespace) -> int:
     from dexfruit.fruitsplat.bruise_model import export_yolo_dataset
 
@@ -118,7 +133,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--bruise-masks",
         default="colour",
-        help="bruise masks: colour (built in, discolouration) or yolo:WEIGHTS.pt",
+        help=(
+            "bruise masks: colour (built in, discolouration), unet:FOLDER "
+            "(train-bruise-unet) or yolo:WEIGHTS.pt (default colour)"
+        ),
     )
     run.add_argument("--fruit-threshold", type=float, default=0.5, help="P(fruit) to keep")
     run.add_argument(
@@ -159,6 +177,27 @@ def build_parser() -> argparse.ArgumentParser:
     trainer.add_argument("--batch", type=int, default=16)
     trainer.add_argument("--device", help="cpu, 0, 0,1 ... (default: ultralytics' choice)")
     trainer.set_defaults(func=_train_bruise_model)
+
+    unet = sub.add_parser(
+        "train-bruise-unet",
+        help="train a U-Net bruise segmenter on labelled scans (minutes on a CPU)",
+        description=(
+            "Train a per-pixel U-Net (segmentation_models_pytorch, from scratch) on folders "
+            "with images/frame_N.png and masks/bruise_N.png (255 = bruise; `dexfruit scan` "
+            "writes them), optionally masks/fruit_N.png. Whole scans are held out to "
+            "measure IoU. Use the folder with --bruise-masks unet:FOLDER."
+        ),
+    )
+    unet.add_argument("scans", type=Path, nargs="+", help="labelled scan folders")
+    unet.add_argument("--out", type=Path, required=True, help="model folder")
+    unet.add_argument("--steps", type=int, default=800, help="training steps (default 800)")
+    unet.add_argument(
+        "--val-share", type=float, default=0.15, help="share of scans held out (default 0.15)"
+    )
+    unet.add_argument("--seed", type=int, default=0)
+    unet.add_argument("--device", help="cpu or cuda (default: cuda if available)")
+    unet.add_argument("--no-progress", action="store_true")
+    unet.set_defaults(func=_train_bruise_unet)
 
     export = sub.add_parser(
         "export-bruise-dataset",

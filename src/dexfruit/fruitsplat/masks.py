@@ -3,9 +3,10 @@
 The splat learns per-Gaussian fruit and bruise probabilities from these masks, so any
 segmenter can be plugged in: a fruit masker maps an RGB image to P(fruit) per pixel, a
 bruise masker maps an image and its fruit mask to P(bruise) per pixel. Defaults need no
-weights (colour rules calibrated on the simulator's scans); YOLO (trained with
-`bruise_model.py`) and SAM 2 (optional extra `dexfruit[sam2]`) take weights files.
-Specs for the CLI: "colour" | "yolo:PATH" | "sam2:CKPT[:CONFIG]".
+weights (colour rules calibrated on the simulator's scans); a U-Net (trained with
+`bruise_unet.py`), YOLO (trained with `bruise_model.py`) and SAM 2 (optional extra
+`dexfruit[sam2]`) take weights files.
+Specs for the CLI: "colour" | "unet:FOLDER" | "yolo:PATH" | "sam2:CKPT[:CONFIG]".
 """
 
 from __future__ import annotations
@@ -221,6 +222,30 @@ class YoloBruiseMasker:
         return out * (fruit >= 0.5)
 
 
+class UnetBruiseMasker:
+    """Bruises from a U-Net trained with `train_bruise_unet` (bruise_unet.py): its per-pixel
+    probability, with the frame rescaled to the training fruit size, inside the fruit."""
+
+    def __init__(self, model_dir: Path, device: str = "cpu") -> None:
+        from dexfruit.fruitsplat.bruise_unet import WEIGHTS, load_bruise_unet
+
+        self.model_dir, self.device = Path(model_dir), device
+        self.model, self.config = load_bruise_unet(self.model_dir, device)
+        self._weights = self.model_dir / WEIGHTS
+
+    def describe(self) -> dict:
+        return {"kind": "unet-bruise", "weights": _weights_record(self._weights)}
+
+    def __call__(self, image: np.ndarray, fruit: np.ndarray) -> np.ndarray:
+        from dexfruit.fruitsplat.bruise_unet import predict_bruise
+
+        body = fruit >= 0.5
+        if body.sum() < 16:
+            return np.zeros(fruit.shape, np.float32)
+        prob = predict_bruise(self.model, self.config, image, body, self.device)
+        return (prob * body).astype(np.float32)
+
+
 _SAM2_CONFIGS = {
     "tiny": "configs/sam2.1/sam2.1_hiera_t.yaml",
     "small": "configs/sam2.1/sam2.1_hiera_s.yaml",
@@ -286,7 +311,7 @@ class Sam2FruitMasker:
 
 
 FRUIT_CHOICES = ("colour", "sam2:CKPT[:CONFIG]")
-BRUISE_CHOICES = ("colour", "yolo:PATH")
+BRUISE_CHOICES = ("colour", "unet:FOLDER", "yolo:PATH")
 
 
 def make_fruit_masker(spec: str) -> FruitMasker:
@@ -304,10 +329,12 @@ def make_fruit_masker(spec: str) -> FruitMasker:
 
 
 def make_bruise_masker(spec: str) -> BruiseMasker:
-    """A bruise masker from a CLI spec: "colour" | "yolo:PATH"."""
+    """A bruise masker from a CLI spec: "colour" | "unet:FOLDER" | "yolo:PATH"."""
     kind, _, arg = spec.partition(":")
     if kind == "colour" and not arg:
         return DiscolourationBruiseMasker()
+    if kind == "unet" and arg:
+        return UnetBruiseMasker(Path(arg))
     if kind == "yolo" and arg:
         return YoloBruiseMasker(Path(arg))
     raise ValueError(f"unknown bruise masker {spec!r}; choose one of: {', '.join(BRUISE_CHOICES)}")
