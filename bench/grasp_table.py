@@ -1,17 +1,22 @@
-"""The tactile grasp vs the fixed-width grasp on every fruit and size, as a markdown table.
+"""Controllers and trained policies on every fruit and size, as a markdown table.
 
 For each fruit kind and size class: N fresh-fruit episodes (success, drops, hold
 force), then the paper's protocol of R regrasps of one fruit (true bruised
-surface % and probe stiffness % after the last). Results are the simulator's
+surface % and probe stiffness % after the last). Rows are scripted controllers
+(`--controllers`) and trained policies (`--policies NAME=RUN_DIR`, the paper's
+Table I when the four variants are given). Results are the simulator's
 measurements; paste the printed table into BENCHMARKS.md.
 
     python bench/grasp_table.py [--episodes 5] [--regrasps 10] [--seed 0]
     python bench/grasp_table.py --controllers expert --episodes 20   # the demonstrator
+    python bench/grasp_table.py --fruits strawberry --controllers expert \
+        --policies dexfruit=runs/dexfruit-cpu-dart --samples 8 --episodes 24 --regrasps 20
 """
 
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 
 import dexfruit  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
 from dexfruit.evaluation.rollout import RolloutConfig, run_rollouts
@@ -23,8 +28,20 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--regrasps", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--controllers", default="scripted,scripted-fixed")
+    parser.add_argument("--controllers", default="scripted,scripted-fixed", help="'' for none")
+    parser.add_argument(
+        "--policies", default="", help="comma list of NAME=RUN_DIR (trained policies)"
+    )
+    parser.add_argument("--samples", type=int, default=1, help="policy chunks per prediction")
+    parser.add_argument("--fruits", help="comma list of fruit kinds (default: all)")
+    parser.add_argument("--sizes", help="comma list of size classes (default: all)")
     args = parser.parse_args()
+    rows = [(name, name, None) for name in args.controllers.split(",") if name]
+    for item in filter(None, args.policies.split(",")):
+        name, sep, path = item.partition("=")
+        if not sep:
+            parser.error(f"--policies takes NAME=RUN_DIR items, got {item!r}")
+        rows.append((name, "scripted", path))
     print(
         f"| fruit | size | controller | success ({args.episodes} fruit) | drops | misses "
         f"| hold force N | bruise % per fruit "
@@ -32,19 +49,22 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for kind, spec in load_catalogue().fruits.items():
+        if args.fruits and kind not in args.fruits.split(","):
+            continue
         for size in spec.sizes:
-            for controller in args.controllers.split(","):
-                fresh = run_rollouts(
-                    RolloutConfig(controller, kind, size, args.episodes, args.seed), progress=False
-                )
+            if args.sizes and size not in args.sizes.split(","):
+                continue
+            for name, controller, checkpoint in rows:
+                policy = {"checkpoint": checkpoint, "samples": args.samples if checkpoint else 1}
+                base = RolloutConfig(controller, kind, size, args.episodes, args.seed, **policy)
+                fresh = run_rollouts(base, progress=False)
                 same = {"bruise_pct": float("nan"), "stiffness_pct": float("nan")}
                 if args.regrasps:
                     same = run_rollouts(
-                        RolloutConfig(controller, kind, size, args.regrasps, args.seed, True),
-                        progress=False,
+                        replace(base, episodes=args.regrasps, same_fruit=True), progress=False
                     )
                 print(
-                    f"| {kind} | {size} | {controller} | {fresh['success_rate']:.0%} "
+                    f"| {kind} | {size} | {name} | {fresh['success_rate']:.0%} "
                     f"| {fresh['drop_rate']:.0%} | {fresh['miss_rate']:.0%} "
                     f"| {fresh['hold_force_n']:.2f} | {fresh['bruise_pct']:.2f} "
                     f"| {same['bruise_pct']:.2f} | {same['stiffness_pct']:.1f} |",
