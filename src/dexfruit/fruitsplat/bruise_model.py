@@ -54,7 +54,7 @@ def ultralytics_offline() -> ModuleType:
     return ultralytics
 
 
-def _mask_for(scan: Path, image: Path) -> Path:
+def bruise_mask_path(scan: Path, image: Path) -> Path:
     """The scans' layout: images/frame_00000.png <-> masks/bruise_00000.png."""
     return scan / "masks" / f"bruise_{image.stem.removeprefix('frame_')}.png"
 
@@ -102,18 +102,18 @@ def export_yolo_dataset(scan_dirs: list[Path], out_dir: Path, val_share: float =
         images = sorted((scan / "images").glob("*.png")) + sorted((scan / "images").glob("*.jpg"))
         if not images:
             raise FruitSplatError(f"no images in {scan / 'images'}; a scan folder holds images/")
-        missing = [p.name for p in images if not _mask_for(scan, p).is_file()]
+        missing = [p.name for p in images if not bruise_mask_path(scan, p).is_file()]
         if missing:
             raise FruitSplatError(
                 f"{len(missing)} of {len(images)} frames in {scan} have no bruise mask "
-                f"(first: {missing[0]} -> {_mask_for(scan, scan / 'images' / missing[0])}); "
+                f"(first: {missing[0]} -> {bruise_mask_path(scan, scan / 'images' / missing[0])}); "
                 "label them as masks/bruise_<frame number>.png, 255 = bruise"
             )
         for i, image in enumerate(tqdm(images, desc=f"export {scan.name}", unit="img")):
             split = "val" if i % every == every // 2 else "train"
             name = f"{scan.name}_{image.stem}"
             shutil.copyfile(image, out_dir / "images" / split / f"{name}{image.suffix}")
-            mask = np.asarray(Image.open(_mask_for(scan, image)).convert("L")) > 127
+            mask = np.asarray(Image.open(bruise_mask_path(scan, image)).convert("L")) > 127
             lines = [
                 "0 " + " ".join(f"{v:.6f}" for v in polygon.ravel())
                 for polygon in mask_polygons(mask)

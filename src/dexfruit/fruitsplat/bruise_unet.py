@@ -11,6 +11,8 @@ what a user can label by hand): `images/frame_N.png` with `masks/bruise_N.png` (
 bruise) and, optionally, `masks/fruit_N.png` (else the built-in colour fruit masker finds
 the fruit). `train_bruise_unet` writes `bruise_unet.safetensors` and `bruise_unet.json`
 (config, fruit scale, metrics) into one folder; `--bruise-masks unet:FOLDER` uses it.
+Frames are held in memory at their own resolution, and the 96 px crops should cover a good
+part of the fruit: downscale high-resolution photos first (fruit ~50-150 px across).
 """
 
 from __future__ import annotations
@@ -89,7 +91,7 @@ def load_labelled_frames(
     scan_dirs: list[Path],
 ) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
     """(scan name, image, bruise mask, fruit mask) per frame of the given scan folders."""
-    from dexfruit.fruitsplat.bruise_model import _mask_for
+    from dexfruit.fruitsplat.bruise_model import bruise_mask_path
     from dexfruit.fruitsplat.masks import ColourFruitMasker
 
     frames = []
@@ -99,7 +101,7 @@ def load_labelled_frames(
         if not images:
             raise FruitSplatError(f"no images in {scan / 'images'}; a scan folder holds images/")
         for path in images:
-            bruise_path = _mask_for(scan, path)
+            bruise_path = bruise_mask_path(scan, path)
             if not bruise_path.is_file():
                 raise FruitSplatError(
                     f"{path} has no bruise mask at {bruise_path}; label every frame as "
