@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from dexfruit import __version__
+from dexfruit import __version__, use_passive_openmp_waiting
 
 FRUITS = ("strawberry", "tomato", "blackberry")
 SIZES = ("small", "medium", "large")
@@ -129,6 +129,7 @@ def _scan(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
+    use_passive_openmp_waiting()  # DataLoader workers need the cores; before torch loads
     from dexfruit.policy.train import run_from_args
 
     return run_from_args(args)

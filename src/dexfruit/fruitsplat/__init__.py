@@ -21,14 +21,7 @@ The pipeline, one module per stage (the `fruitsplat` command runs them in order)
 It depends on nothing in `dexfruit.sim`: a user with a camera and a fruit needs no simulator.
 """
 
-import os as _os
-import sys as _sys
+from dexfruit import use_passive_openmp_waiting
 
-# torch's OpenMP workers (libgomp) busy-wait for a while after every parallel op, and on a
-# machine with few cores they keep the cores from the numba rasterizer that runs next:
-# bench/rasterizer.py, 2 threads, 18 it/s -> 26 it/s with passive waiting (the policy's many
-# small ops are ~15% slower with it, hence here and not package-wide). libgomp reads the
-# variable once, when torch loads: it works only if dexfruit.fruitsplat is imported before
-# torch, as the `fruitsplat` command does. An explicit setting wins.
-if "torch" not in _sys.modules:
-    _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# Before any fruitsplat module imports torch: the numba rasterizer needs the cores.
+use_passive_openmp_waiting()
