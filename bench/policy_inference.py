@@ -3,8 +3,9 @@
 Builds a randomly initialised paper-profile policy (resnet34 wrist + resnet18 tactile at
 224 px, U-Net [256, 512, 1024], 16 DDIM steps) and times `Policy.predict` per action
 chunk at batch 1, preprocessing included, both paths alternating on the same inputs and
-the same initial noise; then the cpu profile's fast path. Prints ``key=value`` lines,
-``speedup=X.XX`` last. docs/policy.md records the figures.
+the same initial noise; then the cpu profile's fast path, one draw and the median of 8
+(`--samples 8`). Prints ``key=value`` lines, ``speedup=X.XX`` last. docs/policy.md records
+the figures.
 
     python bench/policy_inference.py [--threads 1] [--repeats 5]
 """
@@ -52,7 +53,9 @@ def build(config: PolicyConfig, fast: bool) -> Policy:
     return Policy(DiffusionPolicy(config), fast=fast)
 
 
-def time_ms(policy: Policy, history: list[dict[str, np.ndarray]], noise: torch.Tensor) -> float:
+def time_ms(
+    policy: Policy, history: list[dict[str, np.ndarray]], noise: torch.Tensor | None
+) -> float:
     start = time.perf_counter()
     policy.predict_chunk(history, noise)
     return (time.perf_counter() - start) * 1000
@@ -90,10 +93,16 @@ def main() -> None:
     cpu_ms = statistics.median(
         time_ms(small, small_history, small_noise) for _ in range(args.repeats)
     )
+    median8 = Policy(small.model, fast=True, samples=8)
+    median8.predict_chunk(small_history)
+    median8_ms = statistics.median(
+        time_ms(median8, small_history, None) for _ in range(args.repeats)
+    )
     print(f"naive_ms={naive_ms:.1f}")
     print(f"fast_ms={fast_ms:.1f}")
     print(f"fast_contact_ms={contact_ms:.1f}  (image gate on: wrist encoder skipped)")
     print(f"cpu_profile_ms={cpu_ms:.1f}")
+    print(f"cpu_profile_median_of_8_ms={median8_ms:.1f}  (--samples 8: 8 draws, encoders once)")
     print(f"speedup={naive_ms / fast_ms:.2f}")
 
 
