@@ -132,8 +132,10 @@ def test_mask_specs(tmp_path):
     assert isinstance(make_bruise_masker("colour"), DiscolourationBruiseMasker)
     with pytest.raises(ValueError, match="choose one of: colour, sam2"):
         make_fruit_masker("magic")
-    with pytest.raises(ValueError, match="choose one of: colour, yolo:PATH"):
+    with pytest.raises(ValueError, match="choose one of: colour, unet:FOLDER, yolo:PATH"):
         make_bruise_masker("yolo")
+    with pytest.raises(FruitSplatError, match="no bruise U-Net"):
+        make_bruise_masker(f"unet:{tmp_path / 'none'}")
     with pytest.raises(FruitSplatError, match="no YOLO weights"):
         make_bruise_masker(f"yolo:{tmp_path / 'best.pt'}")
     with pytest.raises(FruitSplatError, match="no SAM 2 checkpoint"):

@@ -1,11 +1,11 @@
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from dexfruit.fruitsplat.rasterize import Render, rasterize, spherical_harmonics
 from dexfruit.fruitsplat.rasterize.cpu import FusedProjection
-from dexfruit.fruitsplat.rasterize.projection import project, quat_to_rotmat
+from dexfruit.fruitsplat.rasterize.projection import ALPHA_MIN, project, quat_to_rotmat
 
 WIDTH, HEIGHT = 40, 32
 K = torch.tensor([[40.0, 0.0, 20.0], [0.0, 40.0, 16.0], [0.0, 0.0, 1.0]])
@@ -41,6 +41,21 @@ def render_and_grads(params: list, backend: str, geometry_channels: int | None, 
     return r, [p.grad.clone() for p in params] + [r.means2d.grad.clone()]
 
 
+def straddles_alpha_cutoff(params: list) -> bool:
+    """Whether a Gaussian's alpha at some pixel centre lies within float rounding of the
+    1/255 cut-off (5e-8, ~1e-5 relative): there two correct backends may round to opposite
+    sides and differ by up to 1/255 of that pixel (seen once: alpha 0.0039215689 against
+    1/255 = 0.0039215686)."""
+    means, quats, scales, opacities, _ = (p.detach() for p in params)
+    proj = project(means, quats, scales, VIEWMAT, K, WIDTH, HEIGHT)
+    ys, xs = torch.meshgrid(torch.arange(HEIGHT) + 0.5, torch.arange(WIDTH) + 0.5, indexing="ij")
+    dx = proj.means2d[:, 0, None, None] - xs
+    dy = proj.means2d[:, 1, None, None] - ys
+    a, b, c = (proj.conics[:, i, None, None] for i in range(3))
+    alpha = opacities[:, None, None] * torch.exp(-(0.5 * (a * dx * dx + c * dy * dy) + b * dx * dy))
+    return bool(((alpha - ALPHA_MIN).abs() < 5e-8)[proj.valid].any())
+
+
 @settings(max_examples=4, deadline=None)
 @given(
     seed=st.integers(0, 10_000),
@@ -49,6 +64,7 @@ def render_and_grads(params: list, backend: str, geometry_channels: int | None, 
 )
 def test_cpu_kernel_matches_dense_reference(seed: int, n: int, geometry_channels: int | None):
     params = scene(n, seed)
+    assume(not straddles_alpha_cutoff(params))
     cpu, cpu_grads = render_and_grads(params, "cpu", geometry_channels, seed)
     dense, dense_grads = render_and_grads(params, "dense", geometry_channels, seed)
     torch.testing.assert_close(cpu.image, dense.image, atol=1e-4, rtol=0)
@@ -246,3 +262,8 @@ def test_cuda_backend_matches_cpu(geometry_channels: int | None):
     grads = [p.grad.cpu() for p in cuda_params] + [r.means2d.grad.cpu()]
     for name, a, b in zip(NAMES, grads, cpu_grads, strict=True):
         torch.testing.assert_close(a, b, atol=1e-2 * b.abs().max().item(), rtol=1e-2, msg=name)
+
+
+def test_the_cutoff_tie_check_finds_the_known_tie():
+    assert straddles_alpha_cutoff(scene(127, 3559))  # the case hypothesis once found
+    assert not straddles_alpha_cutoff(scene(120, 3))
