@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -30,8 +30,10 @@ from safetensors.torch import load, save
 from torch import nn
 from tqdm import tqdm
 
+from dexfruit.fruitsplat.bruise_model import bruise_mask_path
 from dexfruit.fruitsplat.errors import FruitSplatError
 from dexfruit.fruitsplat.frames import load_image
+from dexfruit.fruitsplat.masks import ColourFruitMasker
 from dexfruit.fruitsplat.ply import atomic_output
 
 WEIGHTS = "bruise_unet.safetensors"
@@ -54,7 +56,7 @@ class UnetConfig:
     val_share: float = 0.15
     """Share of the scans (whole scans: neighbouring frames of an orbit look alike) held out."""
     seed: int = 0
-    fruit_diameter: float = field(default=0.0)
+    fruit_diameter: float = 0.0
     """Median fruit diameter (px) of the training frames, measured by training: inference
     rescales each frame so its fruit has this size."""
 
@@ -91,9 +93,6 @@ def load_labelled_frames(
     scan_dirs: list[Path],
 ) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
     """(scan name, image, bruise mask, fruit mask) per frame of the given scan folders."""
-    from dexfruit.fruitsplat.bruise_model import bruise_mask_path
-    from dexfruit.fruitsplat.masks import ColourFruitMasker
-
     frames = []
     fruit_masker = None
     for scan in map(Path, scan_dirs):
