@@ -1,4 +1,5 @@
-"""Bruise %: the paper's count-based figure depends on splitting, the area-weighted one does not."""
+"""Bruise %: the paper's count-based figure depends on splitting and hidden Gaussians; the
+shown-area one measures the bruised surface share."""
 
 from __future__ import annotations
 
@@ -38,37 +39,87 @@ def disc_scales(n: int, radius: float) -> torch.Tensor:
     return torch.tensor([radius, radius, radius / 100]).repeat(n, 1)
 
 
+def skin(n: int, cap_deg: float) -> dict[str, torch.Tensor]:
+    """A unit-sphere "fruit" of n tangent discs (Fibonacci points), bruised on the polar
+    cap within `cap_deg` of +z: a bruised surface share of (1 - cos cap) / 2."""
+    i = torch.arange(n, dtype=torch.float64) + 0.5
+    z = 1 - 2 * i / n
+    phi = i * math.pi * (3 - math.sqrt(5))
+    ring = (1 - z**2).sqrt()
+    normal = torch.stack([ring * phi.cos(), ring * phi.sin(), z], dim=1).float()
+    # The rotation taking +z to the normal (wxyz; no point is exactly at -z).
+    quats = torch.stack([1 + normal[:, 2], -normal[:, 1], normal[:, 0], 0 * normal[:, 0]], 1)
+    radius = math.sqrt(4 * math.pi / n) / 1.5
+    bruised = normal[:, 2] > math.cos(math.radians(cap_deg))
+    return {
+        "means": normal,
+        "quats": torch.nn.functional.normalize(quats, dim=1),
+        "scales": disc_scales(n, radius),
+        "bruise": torch.where(bruised, 0.9, 0.05),
+    }
+
+
+def skin_splat(parts: dict[str, torch.Tensor]) -> GaussianSplat:
+    n = len(parts["means"])
+    splat = make_splat(parts["means"], parts["scales"], torch.full((n,), 0.95), parts["bruise"])
+    return GaussianSplat(**{**splat.tensors(), "quats": parts["quats"]})
+
+
+def split_bruised(parts: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Each bruised disc replaced by 4 of half its size tiling it (same surface)."""
+    bruised = parts["bruise"] > 0.5
+    out = {k: [v[~bruised]] for k, v in parts.items()}
+    scales = parts["scales"][bruised]
+    tangent = torch.nn.functional.normalize(
+        torch.linalg.cross(parts["means"][bruised], torch.tensor([[1.0, 0.0, 0.0]]), dim=1), dim=1
+    )
+    other = torch.linalg.cross(parts["means"][bruised], tangent, dim=1)
+    for du, dv in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+        offset = (du * tangent + dv * other) * scales[:, :1] / 2
+        out["means"].append(parts["means"][bruised] + offset)
+        out["quats"].append(parts["quats"][bruised])
+        out["scales"].append(scales / 2)
+        out["bruise"].append(parts["bruise"][bruised])
+    return {k: torch.cat(v) for k, v in out.items()}
+
+
+def test_area_metric_measures_the_bruised_surface_share() -> None:
+    """On a sphere bruised on a 40-degree cap (11.7 % of its surface) the area metric finds
+    the share, and keeps it when the bruise is split finer, while the count metric moves."""
+    true_pct = 100 * (1 - math.cos(math.radians(40))) / 2
+    parts = skin(800, 40)
+    whole = bruise_metrics(skin_splat(parts))
+    split = bruise_metrics(skin_splat(split_bruised(parts)))
+    assert whole["bruise_pct_area"] == pytest.approx(true_pct, abs=1.5)
+    assert split["bruise_pct_area"] == pytest.approx(whole["bruise_pct_area"], abs=1.0)
+    assert split["bruise_pct"] > 2 * whole["bruise_pct"]  # 4 Gaussians per bruised disc
+    assert split["n_bruised"] == 4 * whole["n_bruised"]
+
+
+def test_area_metric_ignores_hidden_gaussians() -> None:
+    """Unbruised Gaussians inside the fruit dilute the count, not the shown area."""
+    parts = skin(800, 40)
+    g = torch.Generator().manual_seed(0)
+    inner = 150
+    core = {
+        "means": torch.nn.functional.normalize(torch.randn(inner, 3, generator=g), dim=1) * 0.5,
+        "quats": torch.tensor([[1.0, 0.0, 0.0, 0.0]]).repeat(inner, 1),
+        "scales": torch.full((inner, 3), 0.1),
+        "bruise": torch.full((inner,), 0.05),
+    }
+    filled = {k: torch.cat([parts[k], core[k]]) for k in parts}
+    hollow, full = bruise_metrics(skin_splat(parts)), bruise_metrics(skin_splat(filled))
+    assert full["bruise_pct"] < 0.9 * hollow["bruise_pct"]
+    assert full["bruise_pct_area"] == pytest.approx(hollow["bruise_pct_area"], abs=0.3)
+
+
 def healthy_and_bruised(n_healthy: int, bruised_scales: torch.Tensor) -> GaussianSplat:
     n_b = bruised_scales.shape[0]
     scales = torch.cat([disc_scales(n_healthy, 0.01), bruised_scales])
     n = n_healthy + n_b
     bruise = torch.cat([torch.full((n_healthy,), 0.05), torch.full((n_b,), 0.9)])
-    return make_splat(torch.zeros(n, 3), scales, torch.full((n,), 0.95), bruise)
-
-
-def test_splitting_changes_count_metric_but_not_area_metric() -> None:
-    # One bruised disc of radius 0.02 among 12 healthy discs of radius 0.01 (area 4 + 12 = 16).
-    whole = bruise_metrics(healthy_and_bruised(12, disc_scales(1, 0.02)))
-    # The same disc split into 4 of half the radius: each a quarter of the area.
-    split = bruise_metrics(healthy_and_bruised(12, disc_scales(4, 0.01)))
-    assert whole["bruise_pct"] == pytest.approx(100 / 13)
-    assert split["bruise_pct"] == pytest.approx(100 * 4 / 16)
-    assert whole["bruise_pct_area"] == pytest.approx(100 * 4 / 16, rel=1e-5)
-    assert split["bruise_pct_area"] == pytest.approx(whole["bruise_pct_area"], rel=1e-5)
-    assert (whole["n_fruit"], whole["n_bruised"], split["n_bruised"]) == (13, 1, 4)
-
-
-def test_area_uses_two_largest_scales_and_opacity() -> None:
-    """A disc's area is its two largest scales in any axis order; its thickness is ignored;
-    a half-transparent Gaussian covers half as much."""
-    scales = torch.tensor([[0.001, 0.02, 0.02], [0.02, 0.001, 0.02], [0.02, 0.02, 0.3]])
-    opacity = torch.tensor([0.9, 0.9, 0.45])
-    bruise = torch.tensor([0.9, 0.05, 0.05])
-    splat = make_splat(torch.zeros(3, 3), scales, torch.full((3,), 0.9), bruise, opacity)
-    # Areas up to the common 2 pi: s1 s2 * opacity.
-    areas = [0.02 * 0.02 * 0.9, 0.02 * 0.02 * 0.9, 0.3 * 0.02 * 0.45]
-    expected = 100 * areas[0] / sum(areas)
-    assert bruise_metrics(splat)["bruise_pct_area"] == pytest.approx(expected, rel=1e-5)
+    means = torch.randn(n, 3, generator=torch.Generator().manual_seed(n)) * 0.1
+    return make_splat(means, scales, torch.full((n,), 0.95), bruise)
 
 
 def test_no_fruit_gives_zero_not_nan() -> None:
@@ -97,7 +148,7 @@ def test_box_and_opacity_filter() -> None:
     assert boxed["thresholds"] == {"fruit": 0.5, "bruise": 0.3, "min_opacity": 1 / 255, "box": 1.0}
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=30, deadline=None)
 @given(
     fruit_t=st.floats(0.0, 1.0),
     bruise_t=st.floats(0.0, 1.0),

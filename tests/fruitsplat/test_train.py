@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -17,8 +18,11 @@ from dexfruit.fruitsplat.frames import load_image
 from dexfruit.fruitsplat.train import (
     TrainConfig,
     View,
+    _densify,
     _Trainable,
+    bruise_edges,
     initial_splat,
+    pixel_footprint,
     quick_config,
     scene_frame,
     train_splat,
@@ -104,6 +108,60 @@ def test_densification_keeps_the_optimiser_state_aligned(scan_views: list[View])
     split_scale = state.params["log_scales"][-10:].detach()
     original = initial_splat(points, np.full((50, 3), 0.5), config).log_scales[5]
     assert math.isclose(float(split_scale[0, 0]), float(original[0]) - math.log(1.6), abs_tol=1e-2)
+
+
+def _grid_with_bruised_disc() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A 21 x 21 grid of fruit points (spacing 0.01) bruised within radius 0.05 of the
+    centre, plus one non-fruit point on the disc's edge."""
+    axis = torch.arange(-10, 11, dtype=torch.float32) * 0.01
+    xy = torch.cartesian_prod(axis, axis)
+    means = torch.cat([xy, torch.zeros(len(xy), 1)], dim=1)
+    means = torch.cat([means, torch.tensor([[0.05, 0.0, 0.0]])])
+    radius = means[:, :2].norm(dim=1)
+    bruise = torch.where(radius < 0.05, 0.9, 0.05)
+    fruit = torch.full((len(means),), 0.95)
+    fruit[-1] = 0.05
+    return means, fruit, bruise
+
+
+def test_bruise_edges_are_the_outline_of_the_bruise() -> None:
+    means, fruit, bruise = _grid_with_bruised_disc()
+    edge = bruise_edges(means, fruit, bruise)
+    radius = means[:, :2].norm(dim=1)
+    assert edge[(radius - 0.05).abs() < 0.006][:-1].all()  # every point at the outline
+    assert not edge[(radius - 0.05).abs() > 0.03].any()  # none deep inside or far outside
+    assert not edge[-1]  # not fruit: never an edge
+    assert not bruise_edges(means, fruit, torch.full_like(bruise, 0.05)).any()  # no bruise
+
+
+def test_densify_splits_bruise_edges_down_to_the_pixel_size() -> None:
+    means, fruit, bruise = _grid_with_bruised_disc()
+    n = len(means)
+    config = TrainConfig(sh_degree=0, prune_opacity=0.0)
+    splat = initial_splat(means.numpy(), np.full((n, 3), 0.5), config)
+    splat.fruit_logits.copy_(torch.logit(fruit))
+    splat.bruise_logits.copy_(torch.logit(bruise))
+    splat.log_scales.fill_(math.log(0.004))
+    no_gradient = torch.zeros(n)
+    edge = int(bruise_edges(means, fruit, bruise).sum())
+    assert edge > 20
+
+    def grown(config: TrainConfig, pixel_size: float) -> int:
+        state = _Trainable(splat, config, "cpu")
+        _densify(state, no_gradient, config, extent=0.5, pixel_size=pixel_size)
+        return len(state) - n
+
+    assert grown(config, pixel_size=0.004) == edge  # each edge Gaussian split in two
+    assert grown(config, pixel_size=0.01) == 0  # already finer than half a pixel
+    assert grown(replace(config, split_bruise_edges=False), pixel_size=0.004) == 0
+
+
+def test_pixel_footprint_is_distance_over_focal(scan_views: list[View]) -> None:
+    cameras = [v.camera for v in scan_views]
+    viewmats = [c.viewmat() for c in cameras]
+    distance = np.linalg.norm(cameras[0].viewmat()[:3, 3])
+    expected = distance / cameras[0].K[0, 0]
+    assert pixel_footprint(viewmats, cameras) == pytest.approx(expected, rel=0.05)
 
 
 def test_full_scene_mode_seeds_the_background_too(scan_views: list[View]) -> None:

@@ -4,8 +4,9 @@ The paper (and the authors' code) keeps the Gaussians that are visible (opacity 
 and fruit (P(fruit) > 0.5), optionally inside a box, and reports the share of those with
 P(bruise) > 0.3. Counting Gaussians makes that figure depend on how finely the optimiser
 happened to split each region: a bruise rendered by many small Gaussians counts more
-than the same bruise rendered by a few large ones. We report it for comparison with the
-paper and add `bruise_pct_area`, the same share weighted by each Gaussian's covered area.
+than the same bruise rendered by a few large ones, and hidden Gaussians inside the fruit
+count as much as its skin. We report it for comparison with the paper and add
+`bruise_pct_area`, the same share weighted by the surface area each Gaussian shows.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from dataclasses import asdict, dataclass
 
 import torch
 
+from dexfruit.fruitsplat.rasterize import rasterize
 from dexfruit.fruitsplat.splat import GaussianSplat
 
 METRIC_KEYS = ("bruise_pct", "bruise_pct_area")
@@ -51,22 +53,84 @@ def fruit_mask(splat: GaussianSplat, thresholds: BruiseThresholds) -> torch.Tens
     return keep
 
 
-def covered_area(splat: GaussianSplat) -> torch.Tensor:
-    """(N,) the surface area each Gaussian covers: 2 pi s1 s2 * opacity.
+SPHERE_VIEWS = 42
+"""Virtual views of the fruit for `shown_area`, evenly spread over a sphere."""
+VIEW_PIXELS = 128
+"""Their width and height; the fruit spans ~80 % of it."""
 
-    A Gaussian fitted to a surface is a flat disc whose two largest standard deviations
-    s1, s2 span the surface (the third is its thickness). Its alpha over that plane is
-    opacity * exp(-r^2 / 2) in the disc's Mahalanobis radius r, and the integral of that
-    is 2 pi s1 s2 * opacity: the area it would hide if fully opaque. Splitting a Gaussian
-    into smaller ones that cover the same surface keeps the sum, so the weighted share
-    does not depend on densification; a faint Gaussian counts only as much as it shows.
+
+def sphere_viewmats(centre: torch.Tensor, distance: float, n: int) -> torch.Tensor:
+    """(n, 4, 4) OpenCV world->camera matrices on a Fibonacci sphere, looking at `centre`."""
+    i = torch.arange(n, dtype=torch.float64) + 0.5
+    z = 1.0 - 2.0 * i / n
+    phi = i * math.pi * (3.0 - math.sqrt(5.0))
+    ring = (1.0 - z**2).sqrt()
+    outward = torch.stack([ring * phi.cos(), ring * phi.sin(), z], dim=1)
+    forward = -outward
+    up = torch.where(
+        z.abs()[:, None] < 0.9,
+        torch.tensor([0.0, 0, 1], dtype=torch.float64),
+        torch.tensor([0.0, 1, 0], dtype=torch.float64),
+    )
+    right = torch.nn.functional.normalize(torch.linalg.cross(forward, up), dim=1)
+    down = torch.linalg.cross(forward, right)
+    rotation = torch.stack([right, down, forward], dim=1)  # rows: the camera axes
+    eye = centre.double()[None] + outward * distance
+    viewmats = torch.eye(4, dtype=torch.float64).repeat(n, 1, 1)
+    viewmats[:, :3, :3] = rotation
+    viewmats[:, :3, 3] = -torch.einsum("nij,nj->ni", rotation, eye)
+    return viewmats.float()
+
+
+def shown_area(
+    splat: GaussianSplat, views: int = SPHERE_VIEWS, size: int = VIEW_PIXELS
+) -> torch.Tensor:
+    """(N,) the image area, in pixels summed over `views` virtual views evenly spread on a
+    sphere around the splat, that each Gaussian shows: its alpha-compositing weight.
+
+    This is the surface each Gaussian accounts for, seen from every side alike. A Gaussian
+    hidden inside the fruit shows ~0 and one behind a half-transparent layer shows only
+    its share; splitting a Gaussian into smaller ones that render the same image keeps
+    the sum. (The weights are the gradient of the rendered image of a one-channel splat
+    of ones with respect to those ones, so any rasterizer backend gives them.)
     """
-    top2 = splat.scales.topk(2, dim=1).values
-    return 2.0 * math.pi * top2[:, 0] * top2[:, 1] * splat.opacities
+    s = splat.detach()
+    n = len(s.means)
+    if n == 0:
+        return s.means.new_zeros(0)
+    centre = s.means.median(dim=0).values
+    extent = (s.means - centre).norm(dim=1) + 3.0 * s.scales.max(dim=1).values
+    radius = max(float(extent.quantile(0.98)), 1e-6)
+    focal = 100.0
+    distance = radius * focal / (0.4 * size) + radius  # outside the splat, ~80 % of the frame
+    k = torch.tensor(
+        [[focal, 0.0, size / 2], [0.0, focal, size / 2], [0.0, 0.0, 1.0]], device=s.means.device
+    )
+    total = s.means.new_zeros(n)
+    for viewmat in sphere_viewmats(centre.cpu(), distance, views).to(s.means.device):
+        ones = s.means.new_ones(n, 1).requires_grad_(True)
+        out = rasterize(
+            s.means,
+            s.quats,
+            s.scales,
+            s.opacities,
+            ones,
+            viewmat,
+            k,
+            size,
+            size,
+            background=s.means.new_zeros(1),
+            geometry_channels=0,
+        )
+        out.image.sum().backward()
+        total += ones.grad[:, 0]
+    return total
 
 
 def bruise_metrics(splat: GaussianSplat, thresholds: BruiseThresholds = BruiseThresholds()) -> dict:
-    """Bruise % of the kept fruit Gaussians, by count (the paper) and by covered area.
+    """Bruise % of the kept fruit Gaussians, by count (the paper) and by the surface area
+    they show (`shown_area` of the kept Gaussians rendered on their own, so neither the
+    background nor anything else in a full-scene splat hides the fruit).
 
     Percentages are in [0, 100]. With no Gaussian kept as fruit both are 0.0 (and
     n_fruit is 0): "no bruise found" rather than NaN, which JSON cannot hold and which
@@ -76,11 +140,12 @@ def bruise_metrics(splat: GaussianSplat, thresholds: BruiseThresholds = BruiseTh
     kept = fruit_mask(s, thresholds)
     bruised = kept & (s.bruise_prob > thresholds.bruise)
     n_fruit, n_bruised = int(kept.sum()), int(bruised.sum())
-    area = covered_area(s).double()
-    area_fruit = float(area[kept].sum())
+    area = shown_area(s.select(kept)).double()
+    area_fruit = float(area.sum())
+    area_bruised = float(area[bruised[kept]].sum())
     return {
         "bruise_pct": 100.0 * n_bruised / n_fruit if n_fruit else 0.0,
-        "bruise_pct_area": 100.0 * float(area[bruised].sum()) / area_fruit if area_fruit else 0.0,
+        "bruise_pct_area": 100.0 * area_bruised / area_fruit if area_fruit else 0.0,
         "n_gaussians": len(s),
         "n_fruit": n_fruit,
         "n_bruised": n_bruised,

@@ -53,10 +53,12 @@ _NOTE = (
     "above the fruit threshold and, if a box is set, centre inside it. The count-based "
     "figure (the paper's) is the share of them with P(bruise) above the bruise threshold; "
     "it depends on how finely the optimiser split each region, since a bruise drawn by "
-    "many small Gaussians counts more than one drawn by a few large ones. The area-weighted "
-    "figure weights each Gaussian by the surface it covers (2&pi; s1 s2 &times; opacity, "
-    "s1, s2 its two largest scales), which does not change when a Gaussian is split, so it "
-    "is the better measure of bruised surface. Renders orbit the fruit: colour above; below, "
+    "many small Gaussians counts more than one drawn by a few large ones, and hidden "
+    "Gaussians inside the fruit count as much as its skin. The area-weighted figure weights "
+    "each Gaussian by the surface it shows: its rendered weight in 42 views of the fruit "
+    "spread evenly over a sphere. Hidden Gaussians show nothing and splitting a Gaussian "
+    "leaves the render, so the weights, unchanged: it is the better measure of bruised "
+    "surface. Renders orbit the fruit: colour above; below, "
     "the fruit in grey and, in red, the rendered probability that it is bruised."
 )
 

@@ -65,6 +65,15 @@ class TrainConfig:
     """Mean 2D positional gradient (NDC units) above which a Gaussian is split or cloned."""
     split_scale: float = 0.01
     """Gaussians larger than this share of the scene extent are split, smaller cloned."""
+    split_bruise_edges: bool = True
+    """Also split Gaussians on the edge of a bruise (fruit Gaussians with a neighbour of
+    the other bruise label). Not in splatfacto: densification follows the colour gradient
+    only, and the bruise channel cannot move the geometry (stop-grad), so a bruise on
+    smooth-coloured fruit keeps Gaussians a few pixels wide and its rendered outline
+    shrinks and blurs."""
+    bruise_edge_px: float = 0.5
+    """Bruise-edge Gaussians are split while their largest standard deviation exceeds
+    this many pixels at the median camera distance."""
     prune_opacity: float = 0.005
     prune_scale: float = 0.1
     """Prune Gaussians larger than this share of the scene extent."""
@@ -93,7 +102,8 @@ class TrainConfig:
 
 
 def quick_config(**overrides: Any) -> TrainConfig:
-    """A CPU setting: 2000 steps, SH degree 1, densification compressed to the run."""
+    """A CPU setting: 2000 steps, SH degree 1, densification compressed to the run and at
+    half the gradient threshold."""
     settings: dict[str, Any] = {
         "profile": "quick",
         "steps": 2000,
@@ -106,6 +116,9 @@ def quick_config(**overrides: Any) -> TrainConfig:
         "densify_stop": 0.6,
         "opacity_reset_every": 100_000,
         "lr_means": 4e-4,
+        # Half splatfacto's threshold: a 5x shorter run densifies less, and finer Gaussians
+        # trace bruise outlines (bench/fruitsplat_accuracy.py: bruise IoU 0.80 -> 0.81).
+        "grad_threshold": 1e-4,
     }
     return TrainConfig(**(settings | overrides))
 
@@ -454,6 +467,7 @@ def train_splat(
     viewmats = [tensor(vm) for vm in viewmats_np]
     ks = [tensor(v.camera.K) for v in views]
     extent = 0.5  # the normalised object's radius is well under half the camera distance
+    pixel_size = pixel_footprint(viewmats_np, [v.camera for v in views])
     grad_sum = torch.zeros(len(state), device=device)
     grad_count = torch.zeros(len(state), device=device)
     stop_densify = int(config.densify_stop * config.steps)
@@ -494,7 +508,7 @@ def train_splat(
                 grad_sum[visible] += g[visible].norm(dim=-1)
                 grad_count[visible] += 1
             if config.densify_start <= step < stop_densify and step % config.densify_every == 0:
-                _densify(state, grad_sum / grad_count.clamp(min=1), config, extent)
+                _densify(state, grad_sum / grad_count.clamp(min=1), config, extent, pixel_size)
                 grad_sum = torch.zeros(len(state), device=device)
                 grad_count = torch.zeros(len(state), device=device)
             if step > 0 and step % config.opacity_reset_every == 0 and step < stop_densify:
@@ -515,19 +529,54 @@ def train_splat(
     )
 
 
-def _densify(state: _Trainable, grads: torch.Tensor, config: TrainConfig, extent: float) -> None:
+def pixel_footprint(viewmats: list[np.ndarray], cameras: list[Camera]) -> float:
+    """Width of one pixel at the median camera distance, in the viewmats' units."""
+    distances = [np.linalg.norm(vm[:3, :3].T @ vm[:3, 3]) for vm in viewmats]
+    return float(np.median(distances) / np.median([c.K[0, 0] for c in cameras]))
+
+
+def bruise_edges(
+    means: torch.Tensor, fruit_prob: torch.Tensor, bruise_prob: torch.Tensor, neighbours: int = 8
+) -> torch.Tensor:
+    """(N,) bool: fruit Gaussians among whose nearest fruit neighbours both bruise labels
+    (P > 0.5 and <= 0.5) occur, i.e. the Gaussians along the outline of a bruise."""
+    edge = torch.zeros(len(means), dtype=torch.bool, device=means.device)
+    on_fruit = torch.nonzero(fruit_prob > 0.5).squeeze(1)
+    if len(on_fruit) <= neighbours:
+        return edge
+    points = means[on_fruit].cpu().numpy()
+    _, nearest = cKDTree(points).query(points, k=neighbours + 1)  # itself included
+    bruised = (bruise_prob[on_fruit] > 0.5).cpu().numpy()[nearest]
+    mixed = bruised.any(axis=1) & ~bruised.all(axis=1)
+    edge[on_fruit[torch.as_tensor(mixed, device=means.device)]] = True
+    return edge
+
+
+def _densify(
+    state: _Trainable, grads: torch.Tensor, config: TrainConfig, extent: float, pixel_size: float
+) -> None:
     p = state.params
     max_scale = p["log_scales"].detach().exp().max(dim=-1).values
     opacity = torch.sigmoid(p["opacity_logits"].detach())
-    high = grads > config.grad_threshold
+    score = grads.clone()
+    edge = torch.zeros_like(grads, dtype=torch.bool)
+    if config.split_bruise_edges:
+        edge = bruise_edges(
+            p["means"].detach(),
+            torch.sigmoid(p["fruit_logits"].detach()),
+            torch.sigmoid(p["bruise_logits"].detach()),
+        )
+        edge &= max_scale > config.bruise_edge_px * pixel_size
+        score[edge] = torch.inf  # before the colour candidates when room is short
+    high = score > config.grad_threshold
     room = config.max_gaussians - len(state)
     if room <= 0:
         high[:] = False
     elif int(high.sum()) > room // 2:
-        top = torch.topk(grads, room // 2).indices
+        top = torch.topk(score, room // 2).indices
         high = torch.zeros_like(high)
         high[top] = True
-    small = max_scale <= config.split_scale * extent
+    small = (max_scale <= config.split_scale * extent) & ~edge  # edges always split: finer
     prune = (opacity < config.prune_opacity) | (max_scale > config.prune_scale * extent)
     state.grow_and_prune(clone=high & small, split=high & ~small, prune=prune & ~high)
 
