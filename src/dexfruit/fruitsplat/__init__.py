@@ -14,7 +14,7 @@ The pipeline, one module per stage (the `fruitsplat` command runs them in order)
     train.py       fit a splat to frames + masks (colour L1/D-SSIM + mask BCE)
     evaluate.py    PSNR and mask IoU of rendered views
     ply.py         standard 3DGS PLY export with `fruit` and `bruise` properties
-    analysis.py    bruise % (count-based, as the paper; and area-weighted)
+    analysis.py    bruise % (count-based, as the paper; and weighted by shown area)
     report.py      run pages and the before/after comparison, JSON + HTML
     pipeline.py    `fruitsplat run`: all of the above in order; cli.py: the command
 
