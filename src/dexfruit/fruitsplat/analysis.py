@@ -14,8 +14,10 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
+import numpy as np
 import torch
 
+from dexfruit.fruitsplat.cameras import look_at
 from dexfruit.fruitsplat.rasterize import rasterize
 from dexfruit.fruitsplat.splat import GaussianSplat
 
@@ -59,27 +61,17 @@ VIEW_PIXELS = 128
 """Their width and height; the fruit spans ~80 % of it."""
 
 
-def sphere_viewmats(centre: torch.Tensor, distance: float, n: int) -> torch.Tensor:
-    """(n, 4, 4) OpenCV world->camera matrices on a Fibonacci sphere, looking at `centre`."""
-    i = torch.arange(n, dtype=torch.float64) + 0.5
+def sphere_viewmats(centre: np.ndarray, distance: float, n: int) -> list[np.ndarray]:
+    """n (4, 4) OpenCV world->camera matrices on a Fibonacci sphere, looking at `centre`."""
+    i = np.arange(n) + 0.5
     z = 1.0 - 2.0 * i / n
     phi = i * math.pi * (3.0 - math.sqrt(5.0))
-    ring = (1.0 - z**2).sqrt()
-    outward = torch.stack([ring * phi.cos(), ring * phi.sin(), z], dim=1)
-    forward = -outward
-    up = torch.where(
-        z.abs()[:, None] < 0.9,
-        torch.tensor([0.0, 0, 1], dtype=torch.float64),
-        torch.tensor([0.0, 1, 0], dtype=torch.float64),
-    )
-    right = torch.nn.functional.normalize(torch.linalg.cross(forward, up), dim=1)
-    down = torch.linalg.cross(forward, right)
-    rotation = torch.stack([right, down, forward], dim=1)  # rows: the camera axes
-    eye = centre.double()[None] + outward * distance
-    viewmats = torch.eye(4, dtype=torch.float64).repeat(n, 1, 1)
-    viewmats[:, :3, :3] = rotation
-    viewmats[:, :3, 3] = -torch.einsum("nij,nj->ni", rotation, eye)
-    return viewmats.float()
+    ring = np.sqrt(1.0 - z**2)
+    outward = np.stack([ring * np.cos(phi), ring * np.sin(phi), z], axis=1)
+    z_up, y_up = np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0])
+    return [
+        look_at(centre + d * distance, centre, z_up if abs(d[2]) < 0.9 else y_up) for d in outward
+    ]
 
 
 def shown_area(
@@ -107,7 +99,8 @@ def shown_area(
         [[focal, 0.0, size / 2], [0.0, focal, size / 2], [0.0, 0.0, 1.0]], device=s.means.device
     )
     total = s.means.new_zeros(n)
-    for viewmat in sphere_viewmats(centre.cpu(), distance, views).to(s.means.device):
+    for viewmat_np in sphere_viewmats(centre.double().cpu().numpy(), distance, views):
+        viewmat = torch.as_tensor(viewmat_np, dtype=torch.float32, device=s.means.device)
         ones = s.means.new_ones(n, 1).requires_grad_(True)
         out = rasterize(
             s.means,

@@ -42,6 +42,20 @@ class Camera:
         return np.linalg.inv(self.c2w @ _OPENGL_TO_OPENCV)
 
 
+def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """(4, 4) world-to-camera in OpenCV axes for a camera at `eye` looking at `target`,
+    with world `up` pointing up in the image (it must not be parallel to the view)."""
+    eye, target = np.asarray(eye, dtype=np.float64), np.asarray(target, dtype=np.float64)
+    forward = (target - eye) / np.linalg.norm(target - eye)
+    right = np.cross(forward, up)
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    viewmat = np.eye(4)
+    viewmat[:3, :3] = np.stack([right, down, forward])
+    viewmat[:3, 3] = -viewmat[:3, :3] @ eye
+    return viewmat
+
+
 def intrinsics(fl_x: float, fl_y: float, cx: float, cy: float) -> np.ndarray:
     """The pinhole K matrix."""
     return np.array([[fl_x, 0.0, cx], [0.0, fl_y, cy], [0.0, 0.0, 1.0]])

@@ -27,6 +27,7 @@ from dexfruit.fruitsplat.analysis import (
     compare_metrics,
     fruit_mask,
 )
+from dexfruit.fruitsplat.cameras import look_at
 from dexfruit.fruitsplat.errors import FruitSplatError
 from dexfruit.fruitsplat.evaluate import render_pose
 from dexfruit.fruitsplat.ply import atomic_output, read_ply
@@ -89,14 +90,7 @@ def orbit_cameras(
         azim = 2 * math.pi * i / n
         offset = np.array([math.cos(azim), math.sin(azim), 0.0]) * math.cos(elev)
         eye = center + radius * (offset + up * math.sin(elev))
-        forward = (center - eye) / np.linalg.norm(center - eye)
-        right = np.cross(forward, up)
-        right /= np.linalg.norm(right)
-        down = np.cross(forward, right)
-        viewmat = np.eye(4)
-        viewmat[:3, :3] = np.stack([right, down, forward])
-        viewmat[:3, 3] = -viewmat[:3, :3] @ eye
-        poses.append((viewmat, K.copy()))
+        poses.append((look_at(eye, center, up), K.copy()))
     return poses
 
 
