@@ -160,6 +160,18 @@ def test_sfm_recovers_the_orbit_up_to_similarity(scan, tmp_path):
     focal = result.cameras[0].K[0, 0]
     assert abs(focal / known[0].K[0, 0] - 1) < 0.3
     assert (result.cameras[0].width, result.cameras[0].height) == (96, 96)
+    # Reproducible: a second run gives the same poses up to the float noise of the threaded
+    # bundle adjuster (threaded matching gave other poses, at times 5 frames fewer).
+    again = estimate_poses(
+        [c.image_path for c in known], tmp_path / "sfm-again", masks=masks, progress=False
+    )
+    assert [c.name for c in again.cameras] == [c.name for c in result.cameras]
+    # The gauge (BA's similarity freedom) drifts with that noise too, so compare after
+    # aligning the second run to the first.
+    repeated = np.array([c.c2w[:3, 3] for c in again.cameras])
+    s2, r2, t2 = _umeyama(repeated, estimated)
+    moved = np.linalg.norm(s2 * repeated @ r2.T + t2 - estimated, axis=1)
+    assert scale * moved.max() < 0.005 * radius
 
 
 def test_circular_pairs_close_the_loop(tmp_path):
