@@ -68,17 +68,24 @@ def ground_truth_scores(scan: Path, run_dir: Path, config: RunConfig) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path("outputs/fruitsplat-accuracy"))
-    parser.add_argument("--fruit", default="strawberry")
-    parser.add_argument("--size", default="large")
-    parser.add_argument("--seed", type=int, default=3)
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument(
+        "--out", type=Path, default=Path("outputs/fruitsplat-accuracy"), help="results folder"
+    )
+    parser.add_argument("--fruit", default="strawberry", help="fruit kind to scan")
+    parser.add_argument("--size", default="large", help="size class of the fruit")
+    parser.add_argument("--seed", type=int, default=3, help="which fruit of that size")
     parser.add_argument("--grasps", type=int, default=6, help="damaging grasps (damaged fruit)")
-    parser.add_argument("--frames", type=int, default=60)
-    parser.add_argument("--image-size", type=int, default=160)
+    parser.add_argument("--frames", type=int, default=60, help="turntable frames per scan")
+    parser.add_argument("--image-size", type=int, default=160, help="frame width and height, px")
     parser.add_argument("--steps", type=int, help="training steps (default: the quick setting)")
     parser.add_argument("--poses", default="known,sfm", help="comma list of known, sfm")
-    parser.add_argument("--conditions", default="fresh,damaged")
+    parser.add_argument(
+        "--conditions", default="fresh,damaged", help="comma list of fresh, damaged"
+    )
     parser.add_argument(
         "--bruise-masks", default="colour", help="bruise masker spec, as `fruitsplat run`'s"
     )

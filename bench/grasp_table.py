@@ -24,17 +24,26 @@ from dexfruit.sim.catalogue import load_catalogue
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--episodes", type=int, default=5)
-    parser.add_argument("--regrasps", type=int, default=10)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--controllers", default="scripted,scripted-fixed", help="'' for none")
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument("--episodes", type=int, default=5, help="fresh fruit per row")
+    parser.add_argument(
+        "--regrasps", type=int, default=10, help="grasps of one fruit (0: skip the protocol)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="first episode seed")
+    parser.add_argument(
+        "--controllers",
+        default="scripted,scripted-fixed",
+        help="comma list of scripted controllers, '' for none",
+    )
     parser.add_argument(
         "--policies", default="", help="comma list of NAME=RUN_DIR (trained policies)"
     )
     parser.add_argument("--samples", type=int, default=1, help="policy chunks per prediction")
-    parser.add_argument("--fruits", help="comma list of fruit kinds (default: all)")
-    parser.add_argument("--sizes", help="comma list of size classes (default: all)")
+    parser.add_argument("--fruits", default="all", help="comma list of fruit kinds")
+    parser.add_argument("--sizes", default="all", help="comma list of size classes")
     args = parser.parse_args()
     rows = [(name, name, None) for name in args.controllers.split(",") if name]
     for item in filter(None, args.policies.split(",")):
@@ -49,10 +58,10 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for kind, spec in load_catalogue().fruits.items():
-        if args.fruits and kind not in args.fruits.split(","):
+        if args.fruits != "all" and kind not in args.fruits.split(","):
             continue
         for size in spec.sizes:
-            if args.sizes and size not in args.sizes.split(","):
+            if args.sizes != "all" and size not in args.sizes.split(","):
                 continue
             for name, controller, checkpoint in rows:
                 policy = {"checkpoint": checkpoint, "samples": args.samples if checkpoint else 1}

@@ -62,9 +62,12 @@ def time_ms(
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=5, help="timed chunks per path")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(f"machine={platform.processor() or platform.machine()} threads={args.threads}")

@@ -72,7 +72,10 @@ def median(values: list[float]) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     parser.add_argument("--gaussians", type=int, default=20_000)
     parser.add_argument("--size", type=int, default=128, help="image width and height, px")
     parser.add_argument("--iterations", type=int, default=50, help="cpu-kernel iterations")
