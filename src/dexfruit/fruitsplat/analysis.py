@@ -74,6 +74,18 @@ def sphere_viewmats(centre: np.ndarray, distance: float, n: int) -> list[np.ndar
     ]
 
 
+def enclosing_sphere(splat: GaussianSplat) -> tuple[torch.Tensor, float]:
+    """Centre and radius of a sphere that holds the splat, for framing virtual views.
+
+    Median centre; radius the 98th percentile of centre distance plus three standard
+    deviations of each Gaussian, so a few stray Gaussians neither move the centre nor blow
+    the fruit down to a dot.
+    """
+    centre = splat.means.median(dim=0).values
+    extent = (splat.means - centre).norm(dim=1) + 3.0 * splat.scales.max(dim=1).values
+    return centre, max(float(extent.quantile(0.98)), 1e-6)
+
+
 def shown_area(
     splat: GaussianSplat, views: int = SPHERE_VIEWS, size: int = VIEW_PIXELS
 ) -> torch.Tensor:
@@ -90,9 +102,7 @@ def shown_area(
     n = len(s.means)
     if n == 0:
         return s.means.new_zeros(0)
-    centre = s.means.median(dim=0).values
-    extent = (s.means - centre).norm(dim=1) + 3.0 * s.scales.max(dim=1).values
-    radius = max(float(extent.quantile(0.98)), 1e-6)
+    centre, radius = enclosing_sphere(s)
     focal = 100.0
     distance = radius * focal / (0.4 * size) + radius  # outside the splat, ~80 % of the frame
     k = torch.tensor(

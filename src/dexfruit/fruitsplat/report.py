@@ -25,6 +25,7 @@ from dexfruit.fruitsplat.analysis import (
     BruiseThresholds,
     bruise_metrics,
     compare_metrics,
+    enclosing_sphere,
     fruit_mask,
 )
 from dexfruit.fruitsplat.cameras import look_at
@@ -95,22 +96,13 @@ def orbit_cameras(
 
 
 def _framing(splat: GaussianSplat, thresholds: BruiseThresholds) -> tuple[np.ndarray, float]:
-    """Centre and orbit radius that frame the fruit Gaussians (all of them if none is fruit).
-
-    The extent is the 98th percentile of centre distance plus two standard deviations of
-    each Gaussian, so a few stray Gaussians do not shrink the fruit to a dot.
-    """
+    """Centre and orbit radius that frame the fruit Gaussians (all of them if none is fruit)."""
     s = splat.detach()
     if len(s) == 0:
         return np.zeros(3), 1.0  # nothing to frame: the page shows empty renders
     keep = fruit_mask(s, thresholds)
-    if not keep.any():
-        keep[:] = True
-    means = s.means[keep].double().numpy()
-    sizes = 2.0 * s.scales[keep].amax(dim=1).double().numpy()
-    center = means.mean(axis=0)
-    extent = float(np.quantile(np.linalg.norm(means - center, axis=1) + sizes, 0.98))
-    return center, 1.15 * max(extent, 1e-6) / math.sin(math.radians(FOV_DEG) / 2)
+    centre, radius = enclosing_sphere(s.select(keep) if keep.any() else s)
+    return centre.double().numpy(), 1.15 * radius / math.sin(math.radians(FOV_DEG) / 2)
 
 
 def _heat(view: dict[str, np.ndarray], fruit_threshold: float) -> np.ndarray:
