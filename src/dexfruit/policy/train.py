@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from accelerate import Accelerator
+from accelerate import Accelerator, PartialState
 from diffusers.optimization import get_cosine_schedule_with_warmup
 from safetensors.torch import load_file
 from torch.utils.data import DataLoader
@@ -204,7 +204,9 @@ def train(
     """
     out = Path(out_dir)
     ckpt_dir = out / "checkpoints"
-    accelerator = Accelerator()
+    # Without a GPU, accelerate treats torchrun's processes as one-process runs unless told
+    # it is on the CPU: each would train alone and all would write the same run folder.
+    accelerator = Accelerator(cpu=not torch.cuda.is_available())
     device = accelerator.device
     fingerprint = data_fingerprint(data_path, config)
     train_set = PolicyDataset(data_path, config, "train")
@@ -244,6 +246,12 @@ def train(
     train_loader, val_loader = _loader(train_set, config, True), _loader(val_set, config, False)
     shuffle_generator = train_loader.generator
     model, optimizer, train_loader = accelerator.prepare(model, optimizer, train_loader)
+    if len(train_loader) == 0:
+        raise ValueError(
+            f"{data_path} has {len(train_set)} training windows: not one full batch of "
+            f"{config.batch_size} for each of {accelerator.num_processes} processes "
+            "(lower --batch-size or record more episodes)"
+        )
     ema.model.to(device)
     total_steps = config.epochs * len(train_loader)
     scheduler = get_cosine_schedule_with_warmup(optimizer, config.warmup_steps, total_steps)
@@ -343,7 +351,8 @@ def run_from_args(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         init_from=args.init_from,
     )
-    print(f"last checkpoint: {last.resolve()}")
+    if PartialState().is_main_process:  # one line, also under torchrun / accelerate launch
+        print(f"last checkpoint: {last.resolve()}")
     return 0
 
 

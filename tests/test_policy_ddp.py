@@ -1,0 +1,57 @@
+"""Multi-process training (the path `accelerate launch` takes on several GPUs), on 2 CPUs.
+
+torchrun starts two processes on the tiny store of test_policy.py; they must train as one
+data-parallel run (gloo on the CPU), not as two runs writing the same folder.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+from test_policy import _episode, _obs_history, store_path, tiny_config  # noqa: F401
+
+from dexfruit.policy.dataset import PolicyDataset
+from dexfruit.policy.inference import Policy
+
+BATCH = 8
+
+
+def test_two_processes_train_one_run(store_path: str, tmp_path: Path) -> None:  # noqa: F811
+    out = tmp_path / "run"
+    script = tmp_path / "train_ddp.py"
+    script.write_text(
+        "import sys\n"
+        f"sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
+        "from test_policy import tiny_config\n"
+        "from dexfruit.policy.train import train\n"
+        f"config = tiny_config(epochs=2, batch_size={BATCH})\n"
+        f"last = train(config, {store_path!r}, {str(out)!r}, progress=False)\n"
+        "print('finished', last.name)\n"
+    )
+    env = os.environ | {"OMP_NUM_THREADS": "1"}
+    command = [sys.executable, "-m", "torch.distributed.run", "--standalone"]
+    result = subprocess.run(
+        [*command, "--nproc_per_node", "2", str(script)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert result.stdout.count("finished last") == 2  # both processes ran to the end
+    with open(out / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["epoch"]) for r in rows] == [1, 2]  # one writer, not one row per process
+    # Each process took its shard of the batches: half the steps of a one-process epoch.
+    batches = len(PolicyDataset(store_path, tiny_config(batch_size=BATCH), "train")) // BATCH
+    assert batches >= 2
+    assert int(rows[0]["step"]) == batches // 2
+    policy = Policy.load(out)
+    episode, refs = _episode(0)
+    chunk = policy.predict(_obs_history(episode, refs, [0, 1]))
+    assert np.all(np.isfinite(chunk)) and chunk.shape[-1] == episode["action"].shape[-1]
