@@ -15,6 +15,7 @@ import argparse
 import copy
 import csv
 import math
+import os
 import shutil
 import time
 from pathlib import Path
@@ -206,7 +207,8 @@ def train(
     ckpt_dir = out / "checkpoints"
     # Without a GPU, accelerate treats torchrun's processes as one-process runs unless told
     # it is on the CPU: each would train alone and all would write the same run folder.
-    accelerator = Accelerator(cpu=not torch.cuda.is_available())
+    several = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    accelerator = Accelerator(cpu=several and not torch.cuda.is_available())
     device = accelerator.device
     fingerprint = data_fingerprint(data_path, config)
     train_set = PolicyDataset(data_path, config, "train")
