@@ -149,28 +149,13 @@ class SinusoidalStepEmbedding(nn.Module):
         return torch.cat([angles.sin(), angles.cos()], dim=-1)
 
 
-def _packed_weight(conv: nn.Conv1d | nn.ConvTranspose1d) -> torch.Tensor:
-    """The conv weight laid out for one matmul, cached until the weight changes.
-
-    The key (version counter, storage) changes on every in-place update (optimizer step,
-    EMA update, load_state_dict), so a stale layout is never used.
-    """
-    weight = conv.weight
-    key = (weight._version, weight.data_ptr())
-    cached = conv.__dict__.get("_packed")
-    if cached is None or cached[0] != key:
-        flat = weight.detach().reshape(weight.shape[0], -1)
-        # Conv1d: (Cin * K, Cout) for cols @ W; ConvTranspose1d: (Cin, Cout * K).
-        cached = (key, flat.T.contiguous() if isinstance(conv, nn.Conv1d) else flat.contiguous())
-        conv.__dict__["_packed"] = cached
-    return cached[1]
-
-
 def conv1d(conv: nn.Conv1d, x: torch.Tensor, fast: bool) -> torch.Tensor:
-    """``conv(x)``; fast: im2col + one matmul on a pre-transposed weight.
+    """``conv(x)``; fast: im2col + one matmul with the weight as it is stored.
 
     At batch 1 and lengths 4-16 PyTorch's CPU Conv1d takes its slow im2col path
-    (``_slow_conv2d_forward``); one addmm on a (Cin * K, Cout) weight is 1.5-3x faster.
+    (``_slow_conv2d_forward``). One addmm of the (Cout, Cin * K) weight by the transposed
+    columns is 2-3x faster. It also uses a second thread, which the (L, Cin * K) @ (Cin * K,
+    Cout) orientation does not: 1 -> 2 threads took a 1024-channel layer from 2.2 to 1.2 ms.
     """
     if not fast:
         return conv(x)
@@ -178,8 +163,9 @@ def conv1d(conv: nn.Conv1d, x: torch.Tensor, fast: bool) -> torch.Tensor:
     cols = F.pad(x, (pad, pad)).unfold(2, k, stride)  # (B, Cin, Lout, K)
     batch, cin, length, _ = cols.shape
     cols = cols.permute(0, 2, 1, 3).reshape(batch * length, cin * k)
-    out = torch.addmm(conv.bias, cols, _packed_weight(conv))
-    return out.view(batch, length, -1).transpose(1, 2)
+    weight = conv.weight.view(conv.out_channels, cin * k)
+    out = torch.addmm(conv.bias[:, None], weight, cols.T)  # (Cout, B * Lout)
+    return out.view(-1, batch, length).transpose(0, 1)
 
 
 def conv_transpose1d(conv: nn.ConvTranspose1d, x: torch.Tensor, fast: bool) -> torch.Tensor:
@@ -188,7 +174,7 @@ def conv_transpose1d(conv: nn.ConvTranspose1d, x: torch.Tensor, fast: bool) -> t
         return conv(x)
     (k,), (stride,), (pad,) = conv.kernel_size, conv.stride, conv.padding
     batch, cin, length = x.shape
-    cols = x.transpose(1, 2).reshape(batch * length, cin) @ _packed_weight(conv)
+    cols = x.transpose(1, 2).reshape(batch * length, cin) @ conv.weight.view(cin, -1)
     cols = cols.view(batch, length, -1).transpose(1, 2)  # (B, Cout * K, L)
     out_length = (length - 1) * stride - 2 * pad + k
     out = F.fold(cols, (1, out_length), (1, k), padding=(0, pad), stride=(1, stride))
