@@ -153,9 +153,10 @@ def conv1d(conv: nn.Conv1d, x: torch.Tensor, fast: bool) -> torch.Tensor:
     """``conv(x)``; fast: im2col + one matmul with the weight as it is stored.
 
     At batch 1 and lengths 4-16 PyTorch's CPU Conv1d takes its slow im2col path
-    (``_slow_conv2d_forward``). One addmm of the (Cout, Cin * K) weight by the transposed
-    columns is 2-3x faster. It also uses a second thread, which the (L, Cin * K) @ (Cin * K,
-    Cout) orientation does not: 1 -> 2 threads took a 1024-channel layer from 2.2 to 1.2 ms.
+    (``_slow_conv2d_forward``); one addmm is faster. The (Cout, Cin * K) weight times the
+    transposed columns also uses a second thread, which the (L, Cin * K) @ (Cin * K, Cout)
+    orientation does not: on a 1024-channel layer 2.8 ms before, 2.2 ms (1 thread) and
+    1.2 ms (2 threads) now.
     """
     if not fast:
         return conv(x)
