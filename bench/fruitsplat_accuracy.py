@@ -7,7 +7,10 @@ PSNR, rendered fruit and bruise mask IoU, and both bruise % metrics against the 
 bruised surface %. Prints one line per run and writes OUT/accuracy.json.
 
     python bench/fruitsplat_accuracy.py --out outputs/fruitsplat-accuracy \
-        [--bruise-masks unet:runs/bruise-unet]
+        [--bruise-masks unet:runs/bruise-unet] [--resume]
+
+With --resume, a run whose folder already holds a report made with the same settings is
+scored again but not retrained, so an interrupted benchmark loses only its unfinished run.
 """
 
 from __future__ import annotations
@@ -67,6 +70,15 @@ def ground_truth_scores(scan: Path, run_dir: Path, config: RunConfig) -> dict:
     }
 
 
+def finished_run(run_dir: Path, config: RunConfig) -> dict | None:
+    """The report of a finished run made with exactly `config`, else None."""
+    report, saved = run_dir / "report.json", run_dir / "config.json"
+    if not (report.exists() and saved.exists()):
+        return None
+    same = json.loads(saved.read_text()) == json.loads(json.dumps(config.to_dict()))
+    return json.loads(report.read_text()) if same else None
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__.splitlines()[0],
@@ -89,6 +101,9 @@ def main() -> None:
     parser.add_argument(
         "--bruise-masks", default="colour", help="bruise masker spec, as `fruitsplat run`'s"
     )
+    parser.add_argument(
+        "--resume", action="store_true", help="keep finished runs made with the same settings"
+    )
     args = parser.parse_args()
 
     config = quick_run_config(n_frames=args.frames, blur_drop=0.0)
@@ -109,9 +124,15 @@ def main() -> None:
         for poses in args.poses.split(","):
             run_dir = args.out / f"{condition}-{poses}"
             known = str(scan / "transforms.json") if poses == "known" else None
-            started = time.perf_counter()
-            run(scan / "images", run_dir, replace(config, poses=known), progress=False)
-            seconds = time.perf_counter() - started
+            run_config = replace(config, poses=known)
+            done = finished_run(run_dir, run_config) if args.resume else None
+            if done is None:
+                started = time.perf_counter()
+                run(scan / "images", run_dir, run_config, progress=False)
+                seconds = time.perf_counter() - started
+            else:
+                seconds = sum(done["timings_s"].values())
+                print(f"{condition:8s} {poses:6s} kept the finished run in {run_dir}")
             scores = {"condition": condition, "poses": poses, "seconds": round(seconds, 1)}
             scores |= ground_truth_scores(scan, run_dir, config)
             results.append(scores)
