@@ -5,14 +5,24 @@ import json
 import shutil
 import sys
 import time
+from dataclasses import replace
 
 import cv2
 import numpy as np
 import pytest
+import torch
 from PIL import Image
 
 from dexfruit.fruitsplat.bruise_model import export_yolo_dataset, train_bruise_model
-from dexfruit.fruitsplat.bruise_unet import CONFIG, WEIGHTS, UnetConfig, train_bruise_unet
+from dexfruit.fruitsplat.bruise_unet import (
+    CONFIG,
+    WEIGHTS,
+    UnetConfig,
+    build_unet,
+    load_bruise_unet,
+    predict_bruise,
+    train_bruise_unet,
+)
 from dexfruit.fruitsplat.cli import main as fruitsplat_main
 from dexfruit.fruitsplat.errors import FruitSplatError
 from dexfruit.fruitsplat.frames import load_image
@@ -172,6 +182,41 @@ def test_unet_command_wires_its_options(scans, tmp_path, capsys):
     assert f"--bruise-masks unet:{out}" in capsys.readouterr().out
     assert (out / WEIGHTS).is_file()
     assert json.loads((out / CONFIG).read_text())["val_iou"] is None  # one scan: none held out
+
+
+def test_unet_fine_tune_starts_from_the_given_model_and_keeps_its_shape(scans, tmp_path):
+    small = UnetConfig(decoder_channels=(16, 8, 4), crop=32, steps=1, batch=2, seed=1)
+    train_bruise_unet([scans / "damaged"], tmp_path / "start", small, "cpu", False)
+    # Another seed and the default (wider) decoder: only init_from can explain a match.
+    tuned = UnetConfig(crop=32, steps=1, batch=2, lr=1e-9, seed=0)
+    record = train_bruise_unet(
+        [scans / "damaged"], tmp_path / "tuned", tuned, "cpu", False, tmp_path / "start"
+    )
+    assert record["init_from"] == str((tmp_path / "start").resolve())
+    assert tuple(record["config"]["decoder_channels"]) == (16, 8, 4)
+    start, _ = load_bruise_unet(tmp_path / "start")
+    fine, _ = load_bruise_unet(tmp_path / "tuned")
+    for (name, a), (_, b) in zip(start.named_parameters(), fine.named_parameters(), strict=True):
+        assert torch.allclose(a, b, atol=1e-6), name
+    fresh = build_unet(replace(small, seed=0))
+    assert not torch.allclose(next(fresh.parameters()), next(fine.parameters()), atol=1e-3)
+    with pytest.raises(FruitSplatError, match="no bruise U-Net"):
+        train_bruise_unet([scans / "damaged"], tmp_path / "x", tuned, "cpu", False, tmp_path)
+
+
+def test_unet_prediction_is_mirror_symmetric(scans):
+    # The mask of a mirrored frame is the mirrored mask, whatever the weights: the answer is
+    # the mean over the frame and its mirror image.
+    torch.manual_seed(0)
+    config = UnetConfig(decoder_channels=(16, 8, 4))
+    model = build_unet(config).eval()
+    image = load_image(scans / "damaged" / "images" / "frame_00003.png")  # 64 px: no padding
+    assert image.shape[1] % 2**config.encoder_depth == 0
+    fruit = ColourFruitMasker()(image) >= 0.5
+    config = replace(config, fruit_diameter=2.0 * np.sqrt(fruit.sum() / np.pi))  # no rescale
+    prob = predict_bruise(model, config, image, fruit)
+    mirrored = predict_bruise(model, config, image[:, ::-1].copy(), fruit[:, ::-1].copy())
+    np.testing.assert_allclose(mirrored, prob[:, ::-1], atol=1e-6)
 
 
 def test_unet_refuses_unlabelled_scans_and_broken_models(scans, tmp_path, capsys):

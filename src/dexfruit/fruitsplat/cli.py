@@ -77,8 +77,10 @@ def _train_bruise_model(args: argparse.Namespace) -> int:
 def _train_bruise_unet(args: argparse.Namespace) -> int:
     from dexfruit.fruitsplat.bruise_unet import UnetConfig, train_bruise_unet
 
-    config = UnetConfig(steps=args.steps, val_share=args.val_share, seed=args.seed)
-    record = train_bruise_unet(args.scans, args.out, config, args.device, not args.no_progress)
+    config = UnetConfig(steps=args.steps, lr=args.lr, val_share=args.val_share, seed=args.seed)
+    record = train_bruise_unet(
+        args.scans, args.out, config, args.device, not args.no_progress, args.init_from
+    )
     val = record["val_iou"]
     print(
         f"bruise U-Net in {args.out}: loss {record['loss_first']:.3f} -> "
@@ -191,6 +193,15 @@ def build_parser() -> argparse.ArgumentParser:
     unet.add_argument("scans", type=Path, nargs="+", help="labelled scan folders")
     unet.add_argument("--out", type=Path, required=True, help="model folder")
     unet.add_argument("--steps", type=int, default=800, help="training steps (default 800)")
+    unet.add_argument(
+        "--lr", type=float, default=2e-3, help="peak learning rate, one-cycle (default 2e-3)"
+    )
+    unet.add_argument(
+        "--init-from",
+        type=Path,
+        help="fine-tune this train-bruise-unet folder instead of starting from random weights "
+        "(a lower --lr, e.g. 5e-4, suits fine-tuning)",
+    )
     unet.add_argument(
         "--val-share", type=float, default=0.15, help="share of scans held out (default 0.15)"
     )
