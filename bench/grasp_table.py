@@ -1,10 +1,10 @@
 """Controllers and trained policies on every fruit and size, as a markdown table.
 
 For each fruit kind and size class: N fresh-fruit episodes (success, drops, hold
-force), then the paper's protocol of R regrasps of one fruit (true bruised
-surface % and probe stiffness % after the last). Rows are scripted controllers
-(`--controllers`) and trained policies (`--policies NAME=RUN_DIR`, the paper's
-Table I when the four variants are given). Results are the simulator's
+force), then the paper's protocol of R regrasps of one fruit (true bruised surface %
+and probe stiffness % after the last, and the share of the R grasps that succeeded).
+Rows are scripted controllers (`--controllers`) and trained policies (`--policies
+NAME=RUN_DIR`, the paper's Table I when the four variants are given). Results are the simulator's
 measurements; paste the printed table into BENCHMARKS.md.
 
     python bench/grasp_table.py [--episodes 5] [--regrasps 10] [--seed 0]
@@ -54,9 +54,10 @@ def main() -> None:
     print(
         f"| fruit | size | controller | success ({args.episodes} fruit) | drops | misses "
         f"| hold force N | bruise % per fruit "
-        f"| bruise % after {args.regrasps} regrasps | stiffness % after {args.regrasps} |"
+        f"| bruise % after {args.regrasps} regrasps | stiffness % after {args.regrasps} "
+        f"| regrasp success |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for kind, spec in load_catalogue().fruits.items():
         if args.fruits != "all" and kind not in args.fruits.split(","):
             continue
@@ -67,7 +68,9 @@ def main() -> None:
                 policy = {"checkpoint": checkpoint, "samples": args.samples if checkpoint else 1}
                 base = RolloutConfig(controller, kind, size, args.episodes, args.seed, **policy)
                 fresh = run_rollouts(base, progress=False)
-                same = {"bruise_pct": float("nan"), "stiffness_pct": float("nan")}
+                same = {
+                    key: float("nan") for key in ("bruise_pct", "stiffness_pct", "success_rate")
+                }
                 if args.regrasps:
                     same = run_rollouts(
                         replace(base, episodes=args.regrasps, same_fruit=True), progress=False
@@ -76,7 +79,8 @@ def main() -> None:
                     f"| {kind} | {size} | {name} | {fresh['success_rate']:.0%} "
                     f"| {fresh['drop_rate']:.0%} | {fresh['miss_rate']:.0%} "
                     f"| {fresh['hold_force_n']:.2f} | {fresh['bruise_pct']:.2f} "
-                    f"| {same['bruise_pct']:.2f} | {same['stiffness_pct']:.1f} |",
+                    f"| {same['bruise_pct']:.2f} | {same['stiffness_pct']:.1f} "
+                    f"| {same['success_rate']:.0%} |",
                     flush=True,
                 )
 
