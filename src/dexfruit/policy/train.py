@@ -18,6 +18,7 @@ import math
 import os
 import shutil
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -209,6 +210,11 @@ def train(
     # it is on the CPU: each would train alone and all would write the same run folder.
     several = int(os.environ.get("WORLD_SIZE", "1")) > 1
     accelerator = Accelerator(cpu=several and not torch.cuda.is_available())
+    if several:
+        # DDP compares a gradient's strides with its bucket's, including those of size-1
+        # dimensions: 1x1 convolution kernels trip it though their memory layout is the
+        # same, so the warning is a false alarm (PyTorch reducer.cpp) that only scares users.
+        warnings.filterwarnings("ignore", message="Grad strides do not match bucket view")
     device = accelerator.device
     fingerprint = data_fingerprint(data_path, config)
     train_set = PolicyDataset(data_path, config, "train")
