@@ -12,6 +12,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import load_file
 
 from dexfruit.data import EpisodeStore, StoreConfig
 from dexfruit.data.sampler import window_steps
@@ -395,3 +396,20 @@ def test_warm_start_copies_the_donor_weights_and_refuses_another_network(
         train(wider, store_path, tmp_path / "d", init_from=donor)
     with pytest.raises(ValueError, match="resume"):
         train(still, store_path, tmp_path / "b", resume=True, init_from=donor)
+
+
+def test_warm_start_may_switch_the_gate(store_path: str, tmp_path) -> None:
+    """The gate options start from one trained image-gate model: all but the gate carries over."""
+    donor = train(tiny_config(epochs=1), store_path, tmp_path / "image", progress=False)
+    donor_weights = load_file(donor / "ema.safetensors")
+    for gate in ("features", "learned"):
+        still = tiny_config(gate=gate, epochs=1, lr=0.0, warmup_steps=0)
+        last = train(still, store_path, tmp_path / gate, progress=False, init_from=donor)
+        weights = load_file(last / "ema.safetensors")
+        shared = [k for k in donor_weights if "_normalizer." not in k]
+        assert shared
+        for key in shared:
+            torch.testing.assert_close(weights[key], donor_weights[key], rtol=0, atol=1e-6)
+        assert any(k.startswith("gate.") for k in weights) == (gate == "learned")
+        back = tiny_config(epochs=1, lr=0.0, warmup_steps=0)
+        train(back, store_path, tmp_path / f"{gate}-image", progress=False, init_from=last)

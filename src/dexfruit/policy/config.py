@@ -227,6 +227,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="RUN_DIR",
         help="warm start: begin from another run's EMA weights (same variant and network) "
         "with a fresh optimiser and schedule and normalisers fitted on --data, e.g. to "
-        "fine-tune on a larger store",
+        "fine-tune on a larger store; --gate may differ (a learned gate starts fresh)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")

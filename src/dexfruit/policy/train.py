@@ -122,18 +122,29 @@ ARCHITECTURE_FREE = RESUMABLE_CHANGES | {
 
 
 def _warm_start(model: DiffusionPolicy, source: str | Path) -> None:
-    """Copy another run's EMA weights into ``model``, keeping ``model``'s own normalisers."""
+    """Copy another run's EMA weights into ``model``, keeping ``model``'s own normalisers.
+
+    The dexfruit gate may differ from the donor's, so that the gate options can be tried
+    from one trained model: encoders and U-Net carry over, a learned gate starts from its
+    initialisation and a donor's learned gate is left behind.
+    """
     donor, _ = load_model(source, variant=model.config.variant)
     old, new = donor.config.to_dict(), model.config.to_dict()
-    changed = sorted(k for k in old if old[k] != new[k] and k not in ARCHITECTURE_FREE)
+    free = ARCHITECTURE_FREE | {"gate"}
+    changed = sorted(k for k in old if old[k] != new[k] and k not in free)
     if changed:
         raise CheckpointError(
             f"cannot initialise from {source}: its config differs in {changed} "
             "(a warm start needs the same network)"
         )
-    weights = {k: v for k, v in donor.state_dict().items() if "_normalizer." not in k}
+    switched_gate = new["gate"] != old["gate"]
+
+    def carried(key: str) -> bool:
+        return "_normalizer." not in key and not (switched_gate and key.startswith("gate."))
+
+    weights = {k: v for k, v in donor.state_dict().items() if carried(k)}
     result = model.load_state_dict(weights, strict=False)
-    missing = [k for k in result.missing_keys if "_normalizer." not in k]
+    missing = [k for k in result.missing_keys if carried(k)]
     if missing or result.unexpected_keys:
         raise CheckpointError(
             f"{source} does not fit this network: {missing or result.unexpected_keys}"
