@@ -19,6 +19,9 @@ from dexfruit.policy.dataset import PolicyDataset
 from dexfruit.policy.inference import Policy
 
 BATCH = 8
+SETTINGS = {"batch_size": BATCH, "horizon": 16, "n_action_steps": 8}
+"""At horizon 16 DDP's stride false alarm on 1x1 kernels fired every step before it was
+filtered; the test checks it no longer reaches the user."""
 
 
 def test_two_processes_train_one_run(store_path: str, tmp_path: Path) -> None:  # noqa: F811
@@ -29,7 +32,7 @@ def test_two_processes_train_one_run(store_path: str, tmp_path: Path) -> None:  
         f"sys.path.insert(0, {str(Path(__file__).parent)!r})\n"
         "from test_policy import tiny_config\n"
         "from dexfruit.policy.train import train\n"
-        f"config = tiny_config(epochs=2, batch_size={BATCH}, horizon=16, n_action_steps=8)\n"
+        f"config = tiny_config(epochs=2, **{SETTINGS!r})\n"
         f"last = train(config, {store_path!r}, {str(out)!r}, progress=False)\n"
         "print('finished', last.name)\n"
     )
@@ -43,15 +46,13 @@ def test_two_processes_train_one_run(store_path: str, tmp_path: Path) -> None:  
         timeout=300,
     )
     assert result.returncode == 0, result.stderr[-3000:]
-    # At horizon 16, DDP's false alarm on 1x1 kernels fired every step before it was filtered.
     assert "Grad strides" not in result.stderr
     assert result.stdout.count("finished last") == 2  # both processes ran to the end
     with open(out / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     assert [int(r["epoch"]) for r in rows] == [1, 2]  # one writer, not one row per process
     # Each process took its shard of the batches: half the steps of a one-process epoch.
-    config = tiny_config(batch_size=BATCH, horizon=16, n_action_steps=8)
-    batches = len(PolicyDataset(store_path, config, "train")) // BATCH
+    batches = len(PolicyDataset(store_path, tiny_config(**SETTINGS), "train")) // BATCH
     assert batches >= 2
     assert int(rows[0]["step"]) == batches // 2
     policy = Policy.load(out)
