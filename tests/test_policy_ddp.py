@@ -10,6 +10,7 @@ import csv
 import os
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,7 @@ from test_policy import _episode, _obs_history, store_path, tiny_config  # noqa:
 
 from dexfruit.policy.dataset import PolicyDataset
 from dexfruit.policy.inference import Policy
+from dexfruit.policy.train import DDP_SIZE_ONE_STRIDE_WARNING
 
 BATCH = 8
 SETTINGS = {"batch_size": BATCH, "horizon": 16, "n_action_steps": 8}
@@ -59,3 +61,22 @@ def test_two_processes_train_one_run(store_path: str, tmp_path: Path) -> None:  
     episode, refs = _episode(0)
     chunk = policy.predict(_obs_history(episode, refs, [0, 1]))
     assert np.all(np.isfinite(chunk)) and chunk.shape[-1] == episode["action"].shape[-1]
+
+
+def test_only_size_one_stride_warnings_are_silenced() -> None:
+    """The filter hides the 1x1-kernel false alarm but lets any other mismatch through."""
+    head = (
+        "Grad strides do not match bucket view strides. This may indicate grad was not "
+        "created according to the gradient layout contract, or that the param's strides "
+        "changed since DDP was constructed.  This is not an error, but may impair performance.\n"
+    )
+    size_one = head + "grad.sizes() = [64, 128, 1], strides() = [128, 1, 1]\n"
+    size_one += "bucket_view.sizes() = [64, 128, 1], strides() = [128, 1, 128]"
+    real = head + "grad.sizes() = [64, 128, 5], strides() = [5, 320, 1]\n"
+    real += "bucket_view.sizes() = [64, 128, 5], strides() = [640, 5, 1]"
+    with warnings.catch_warnings(record=True) as shown:
+        warnings.simplefilter("always")
+        warnings.filterwarnings("ignore", message=DDP_SIZE_ONE_STRIDE_WARNING)
+        warnings.warn(size_one, UserWarning, stacklevel=1)
+        warnings.warn(real, UserWarning, stacklevel=1)
+    assert [str(w.message) for w in shown] == [real]

@@ -46,6 +46,10 @@ from dexfruit.policy.preprocess import collate
 RESUMABLE_CHANGES = frozenset({"epochs", "num_workers", "checkpoint_every", "val_every", "extra"})
 """Config fields a resumed run may change; anything else would make it another model."""
 METRICS = ("loss", *(f"mse_{name}" for name in ACTION_GROUPS))
+DDP_SIZE_ONE_STRIDE_WARNING = (
+    r"Grad strides do not match bucket view strides[\s\S]*?grad\.sizes\(\) = \[[^\]]*\b1\b"
+)
+"""DDP's stride warning for a gradient with a size-1 dimension (see `train`)."""
 
 
 class TrainingDiverged(RuntimeError):
@@ -225,7 +229,8 @@ def train(
         # DDP compares a gradient's strides with its bucket's, including those of size-1
         # dimensions: 1x1 convolution kernels trip it though their memory layout is the
         # same, so the warning is a false alarm (PyTorch reducer.cpp) that only scares users.
-        warnings.filterwarnings("ignore", message="Grad strides do not match bucket view")
+        # Only gradients with a size-1 dimension are silenced; any other mismatch still shows.
+        warnings.filterwarnings("ignore", message=DDP_SIZE_ONE_STRIDE_WARNING)
     device = accelerator.device
     fingerprint = data_fingerprint(data_path, config)
     train_set = PolicyDataset(data_path, config, "train")
