@@ -260,6 +260,24 @@ def test_fast_and_naive_inference_agree(gate: str) -> None:
             np.testing.assert_allclose(a, b, atol=1e-4)
 
 
+def test_fast_encoders_match_the_reference_on_blank_images_at_paper_size() -> None:
+    """Blank images (a gated wrist, an untouched sensor) are near-constant maps, where a
+    one-pass GroupNorm (PyTorch's channels-last CPU kernel) drifts at 224 px."""
+    config = paper_config()
+    torch.manual_seed(0)
+    model = DiffusionPolicy(config).eval()
+    size = config.image_size
+    wrist = torch.full((1, 2, 3, size, size), -1.0)
+    tactile = torch.full((1, 2, 2, 1, size, size), -1.0)
+    with torch.inference_mode():
+        for features, images in (
+            (model._wrist_features, wrist),
+            (model._tactile_features, tactile),
+        ):
+            fast, reference = features(images, fast=True), features(images, fast=False)
+            torch.testing.assert_close(fast, reference, atol=1e-5, rtol=0)
+
+
 def test_several_samples_give_the_median_of_single_draws() -> None:
     config = tiny_config(variant="vision_touch")
     torch.manual_seed(0)

@@ -353,7 +353,9 @@ class DiffusionPolicy(nn.Module):
             return torch.stack([self.wrist_encoder(im[None])[0] for im in images]).view(
                 batch, steps, -1
             )
-        images = images.contiguous(memory_format=torch.channels_last)
+        # Contiguous, not channels-last: PyTorch's channels-last CPU GroupNorm sums x and x^2
+        # in one pass, which on near-constant maps (a blank image) moved the paper policy's
+        # actions by 1.3e-4 from the reference path; contiguous costs nothing on a Xeon.
         blank = (images == -1).flatten(1).all(dim=1)
         if self.config.gated != "image" or not blank.any():
             return self.wrist_encoder(images).reshape(batch, steps, -1)
@@ -375,8 +377,7 @@ class DiffusionPolicy(nn.Module):
             images = self.augment(images, colour=False)
         if not fast:
             return torch.cat([self.tactile_encoder(im[None]) for im in images]).view(batch, -1)
-        images = images.contiguous(memory_format=torch.channels_last)
-        return self.tactile_encoder(images).reshape(batch, -1)
+        return self.tactile_encoder(images).reshape(batch, -1)  # contiguous: see the wrist
 
     def global_condition(
         self, batch: Mapping[str, torch.Tensor], fast: bool = False
