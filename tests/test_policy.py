@@ -20,7 +20,7 @@ from dexfruit.policy.checkpoint import CheckpointError, load_model
 from dexfruit.policy.config import PolicyConfig, cpu_config, paper_config
 from dexfruit.policy.dataset import PolicyDataset
 from dexfruit.policy.inference import Policy
-from dexfruit.policy.model import DiffusionPolicy
+from dexfruit.policy.model import MKL_PACKED_GEMM, DiffusionPolicy, conv1d
 from dexfruit.policy.normalizer import MinMaxNormalizer
 from dexfruit.policy.preprocess import collate, preprocess_frames
 from dexfruit.policy.train import TrainingDiverged, train
@@ -276,6 +276,24 @@ def test_fast_encoders_match_the_reference_on_blank_images_at_paper_size() -> No
         ):
             fast, reference = features(images, fast=True), features(images, fast=False)
             torch.testing.assert_close(fast, reference, atol=1e-5, rtol=0)
+
+
+@pytest.mark.skipif(not MKL_PACKED_GEMM, reason="this torch has no MKL packed GEMM")
+def test_packed_conv_matches_conv1d_and_repacks_after_a_weight_update() -> None:
+    torch.manual_seed(0)
+    conv = torch.nn.Conv1d(16, 32, 5, padding=2)
+    x = torch.randn(1, 16, 8)
+    for update in (lambda w: w.mul_(2), lambda w: w.copy_(torch.randn_like(w))):
+        with torch.inference_mode():
+            torch.testing.assert_close(conv1d(conv, x, fast=True), conv(x))
+        with torch.no_grad():
+            update(conv.weight)  # in place: the cached packed weight must not be used
+        with torch.inference_mode():
+            torch.testing.assert_close(conv1d(conv, x, fast=True), conv(x))
+    conv.weight.data = torch.randn_like(conv.weight)  # a swap keeps the version counter
+    with torch.inference_mode():
+        torch.testing.assert_close(conv1d(conv, x, fast=True), conv(x))
+    torch.testing.assert_close(conv1d(conv, x, fast=True), conv(x))  # autograd: plain addmm
 
 
 def test_several_samples_give_the_median_of_single_draws() -> None:

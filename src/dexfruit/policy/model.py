@@ -12,6 +12,7 @@ condition part holds ~46 M of the paper model's ~107 M U-Net weights).
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Mapping
 
 import timm
@@ -149,14 +150,50 @@ class SinusoidalStepEmbedding(nn.Module):
         return torch.cat([angles.sin(), angles.cos()], dim=-1)
 
 
-def conv1d(conv: nn.Conv1d, x: torch.Tensor, fast: bool) -> torch.Tensor:
-    """``conv(x)``; fast: im2col + one matmul with the weight as it is stored.
+MKL_PACKED_GEMM = torch.backends.mkl.is_available() and hasattr(torch.ops.mkl, "_mkl_linear")
+"""MKL's packed GEMM (the op that torch.compile's CPU weight freezing emits) is in this torch."""
 
-    At batch 1 and lengths 4-16 PyTorch's CPU Conv1d takes its slow im2col path
-    (``_slow_conv2d_forward``); one addmm is faster. The (Cout, Cin * K) weight times the
-    transposed columns also uses a second thread, which the (L, Cin * K) @ (Cin * K, Cout)
-    orientation does not: on a 1024-channel layer 2.8 ms before, 2.2 ms (1 thread) and
-    1.2 ms (2 threads) now.
+PackedWeights = dict[int, tuple[tuple[int, int], torch.Tensor]]
+"""Row count -> ((weight address, weight version), MKL-packed weight)."""
+_packed_weights: weakref.WeakKeyDictionary[nn.Module, PackedWeights] = weakref.WeakKeyDictionary()
+
+
+def packed_linear(module: nn.Module, x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """``x @ weight.T + module.bias`` for gradient-free CPU calls, with a pre-packed weight.
+
+    At 4-32 rows (a batch-1 U-Net step) MKL's GEMM spends much of its time packing the
+    weight on every call; packing once per (module, row count) and reusing it cut the
+    paper U-Net's step from 25.5 to 19.9 ms on a 2-core Xeon (BENCHMARKS.md), with the
+    same result as ``F.linear``. The cache follows the weight's address and version
+    counter, so a ``load_state_dict``, an optimiser step, an EMA update or a ``.data`` swap
+    repacks instead of going stale. It holds one packed copy per row count (+245 MB for
+    the paper U-Net). Elsewhere (no MKL, autograd, GPU) it is a plain ``addmm``.
+    """
+    bias = module.bias
+    if (
+        not MKL_PACKED_GEMM
+        or torch.is_grad_enabled()
+        or x.device.type != "cpu"
+        or x.dtype != torch.float32
+    ):
+        # (Cout, Cin) @ (Cin, rows) splits over threads where (rows, Cin) @ (Cin, Cout) does
+        # not (1.2 vs 2.2 ms on a 1024-channel layer with 2 threads on a 2-core EPYC).
+        return torch.addmm(bias[:, None], weight, x.T).T
+    rows = x.shape[0]
+    cache = _packed_weights.setdefault(module, {})
+    version = (weight.data_ptr(), module.weight._version)
+    entry = cache.get(rows)
+    if entry is None or entry[0] != version:
+        entry = (version, torch.ops.mkl._mkl_reorder_linear_weight(weight, rows))
+        cache[rows] = entry
+    return torch.ops.mkl._mkl_linear(x, entry[1], weight, bias, rows)
+
+
+def conv1d(conv: nn.Conv1d, x: torch.Tensor, fast: bool) -> torch.Tensor:
+    """``conv(x)``; fast: im2col + one `packed_linear` with the weight as it is stored.
+
+    At batch 1 and lengths 4-16 PyTorch's CPU Conv1d is slow on both of the CPUs we
+    measured (the slow im2col path on an EPYC, a oneDNN call on a Xeon); one GEMM is faster.
     """
     if not fast:
         return conv(x)
@@ -164,9 +201,8 @@ def conv1d(conv: nn.Conv1d, x: torch.Tensor, fast: bool) -> torch.Tensor:
     cols = F.pad(x, (pad, pad)).unfold(2, k, stride)  # (B, Cin, Lout, K)
     batch, cin, length, _ = cols.shape
     cols = cols.permute(0, 2, 1, 3).reshape(batch * length, cin * k)
-    weight = conv.weight.view(conv.out_channels, cin * k)
-    out = torch.addmm(conv.bias[:, None], weight, cols.T)  # (Cout, B * Lout)
-    return out.view(-1, batch, length).transpose(0, 1)
+    out = packed_linear(conv, cols, conv.weight.view(conv.out_channels, cin * k))
+    return out.view(batch, length, -1).transpose(1, 2)
 
 
 def conv_transpose1d(conv: nn.ConvTranspose1d, x: torch.Tensor, fast: bool) -> torch.Tensor:
