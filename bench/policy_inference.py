@@ -3,9 +3,13 @@
 Builds a randomly initialised paper-profile policy (resnet34 wrist + resnet18 tactile at
 224 px, U-Net [256, 512, 1024], 16 DDIM steps) and times `Policy.predict` per action
 chunk at batch 1, preprocessing included, both paths alternating on the same inputs and
-the same initial noise; then the cpu profile's fast path, one draw and the median of 8
-(`--samples 8`). Prints ``key=value`` lines, ``speedup=X.XX`` last. docs/policy.md records
-the figures.
+the same initial noise (their actions compared free and in contact); then the cpu
+profile's fast path, one draw and the median of 8 (`--samples 8`). Then the fast path's
+parts (encoders, one U-Net step) and this machine's floor for the paper model: the
+encoders' FLOPs at the best GEMM rate measured here plus 16 reads of the U-Net's per-step
+weights at the measured weight-streaming bandwidth; a floor above the 250 ms target means
+no fp32 implementation meets it on this machine. Prints ``key=value`` lines,
+``speedup=X.XX`` last. docs/policy.md records the figures.
 
     python bench/policy_inference.py [--threads 1] [--repeats 5]
 """
@@ -16,14 +20,19 @@ import argparse
 import platform
 import statistics
 import time
+from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 from dexfruit.policy import Policy
 from dexfruit.policy.config import PolicyConfig, cpu_config, paper_config
 from dexfruit.policy.model import DiffusionPolicy
 from dexfruit.rotations import POSE_DIM
+
+TARGET_MS = 250.0
 
 
 def observations(size: int, contact: bool, seed: int = 0) -> list[dict[str, np.ndarray]]:
@@ -53,12 +62,68 @@ def build(config: PolicyConfig, fast: bool) -> Policy:
     return Policy(DiffusionPolicy(config), fast=fast)
 
 
+def call_ms(fn: Callable[[], object]) -> float:
+    start = time.perf_counter()
+    fn()
+    return (time.perf_counter() - start) * 1000
+
+
 def time_ms(
     policy: Policy, history: list[dict[str, np.ndarray]], noise: torch.Tensor | None
 ) -> float:
-    start = time.perf_counter()
-    policy.predict_chunk(history, noise)
-    return (time.perf_counter() - start) * 1000
+    return call_ms(lambda: policy.predict_chunk(history, noise))
+
+
+def best_ms(fn: Callable[[], object], repeats: int) -> float:
+    fn()
+    return min(call_ms(fn) for _ in range(repeats))
+
+
+def cpu_name() -> str:
+    cpuinfo = Path("/proc/cpuinfo")
+    lines = cpuinfo.read_text().splitlines() if cpuinfo.exists() else []
+    names = [line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")]
+    return names[0] if names else platform.processor() or platform.machine()
+
+
+def machine_rates() -> tuple[float, float]:
+    """(GEMM GFLOP/s, weight-streaming GB/s): a 2048^3 matmul and a GEMV on 256 MB."""
+    a, b = torch.randn(2048, 2048), torch.randn(2048, 2048)
+    gflops = 2 * 2048**3 / best_ms(lambda: a @ b, 5) / 1e6
+    weights, x = torch.randn(8192, 8192), torch.randn(8192)
+    gbps = weights.numel() * 4 / best_ms(lambda: torch.mv(weights, x), 5) / 1e6
+    return gflops, gbps
+
+
+def parts(policy: Policy, history: list[dict[str, np.ndarray]], repeats: int) -> dict[str, float]:
+    """Fast-path encoder and per-step U-Net times (median ms), FLOPs and per-step bytes."""
+    model, config = policy.model, policy.config
+    with torch.inference_mode():
+        batch = policy.batch(history)
+        encode = lambda: model.global_condition(batch, fast=True)  # noqa: E731
+        with FlopCounterMode(display=False) as counter:
+            cond = encode()
+        scheduler = model._inference_scheduler()
+        cond_terms = model.unet.film_cond_terms(cond)
+        step_terms = model.unet.film_step_terms(scheduler.timesteps)
+        films = [c + s[0] for c, s in zip(cond_terms, step_terms, strict=True)]
+        x = torch.randn(1, config.horizon, POSE_DIM)
+        step = lambda: model.unet.forward_film(x, films, fast=True)  # noqa: E731
+        step()
+        encoder_ms = statistics.median(call_ms(encode) for _ in range(repeats))
+        step_ms = statistics.median(call_ms(step) for _ in range(4 * repeats))
+    per_step = ("step_encoder", "film_step", "film_cond")  # computed once per chunk
+    step_bytes = sum(
+        p.numel() * p.element_size()
+        for name, p in model.unet.named_parameters()
+        if not any(part in name for part in per_step)
+    )
+    return {
+        "encoder_ms": encoder_ms,
+        "unet_step_ms": step_ms,
+        "encoder_gflop": counter.get_total_flops() / 1e9,
+        "unet_step_mb": step_bytes / 1e6,
+    }
 
 
 def main() -> None:
@@ -70,7 +135,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5, help="timed chunks per path")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    print(f"machine={platform.processor() or platform.machine()} threads={args.threads}")
+    print(f"machine={cpu_name()!r} threads={args.threads}")
 
     config = paper_config()
     naive, fast = build(config, fast=False), build(config, fast=True)
@@ -83,10 +148,11 @@ def main() -> None:
         times["naive"].append(time_ms(naive, history, noise))
         times["fast"].append(time_ms(fast, history, noise))
     naive_ms, fast_ms = (statistics.median(times[k]) for k in ("naive", "fast"))
-    print(f"max_abs_action_diff={np.abs(a - b).max():.2e}")
-
     contact = observations(config.image_size, contact=True)
-    fast.predict_chunk(contact, noise)
+    # Both cases are checked: in contact the image gate blanks the wrist, and blank images
+    # are where a numerically weaker fast path would show (tests/test_policy.py).
+    contact_diff = np.abs(naive.predict_chunk(contact, noise) - fast.predict_chunk(contact, noise))
+    print(f"max_abs_action_diff={max(np.abs(a - b).max(), contact_diff.max()):.2e}")
     contact_ms = statistics.median(time_ms(fast, contact, noise) for _ in range(args.repeats))
 
     small = build(cpu_config(), fast=True)
@@ -101,11 +167,26 @@ def main() -> None:
     median8_ms = statistics.median(
         time_ms(median8, small_history, None) for _ in range(args.repeats)
     )
+    split = parts(fast, history, args.repeats)
+    gflops, gbps = machine_rates()
+    steps = config.num_inference_steps
+    floor_ms = split["encoder_gflop"] / gflops * 1000 + steps * split["unet_step_mb"] / gbps
     print(f"naive_ms={naive_ms:.1f}")
     print(f"fast_ms={fast_ms:.1f}")
     print(f"fast_contact_ms={contact_ms:.1f}  (image gate on: wrist encoder skipped)")
     print(f"cpu_profile_ms={cpu_ms:.1f}")
     print(f"cpu_profile_median_of_8_ms={median8_ms:.1f}  (--samples 8: 8 draws, encoders once)")
+    print(
+        f"fast_parts: encoders_ms={split['encoder_ms']:.1f} ({split['encoder_gflop']:.1f} GFLOP)"
+        f" unet_step_ms={split['unet_step_ms']:.1f} x {steps}"
+        f" ({split['unet_step_mb']:.0f} MB of weights per step)"
+    )
+    print(f"machine_rates: gemm_gflops={gflops:.0f} weight_stream_gbps={gbps:.1f}")
+    print(
+        f"floor_ms={floor_ms:.0f}  (encoder FLOPs at the GEMM rate + {steps} U-Net weight reads;"
+        f" the {TARGET_MS:.0f} ms target is"
+        f" {'above it' if floor_ms <= TARGET_MS else 'below it: out of reach in fp32 here'})"
+    )
     print(f"speedup={naive_ms / fast_ms:.2f}")
 
 
