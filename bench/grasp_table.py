@@ -11,12 +11,20 @@ measurements; paste the printed table into BENCHMARKS.md.
     python bench/grasp_table.py --controllers expert --episodes 20   # the demonstrator
     python bench/grasp_table.py --fruits strawberry --controllers expert \
         --policies dexfruit=runs/dexfruit-cpu-dart --samples 8 --episodes 24 --regrasps 20
+
+``--jobs N`` runs N rows at a time in separate processes (torch threads shared out among
+them); rows print in the same order either way.
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
+
+import torch
 
 import dexfruit  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
 from dexfruit.evaluation.rollout import RolloutConfig, run_rollouts
@@ -44,7 +52,10 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=1, help="policy chunks per prediction")
     parser.add_argument("--fruits", default="all", help="comma list of fruit kinds")
     parser.add_argument("--sizes", default="all", help="comma list of size classes")
+    parser.add_argument("--jobs", type=int, default=1, help="rows run at a time (processes)")
     args = parser.parse_args()
+    if args.jobs < 1:
+        parser.error(f"--jobs must be at least 1, got {args.jobs}")
     rows = [(name, name, None) for name in args.controllers.split(",") if name]
     for item in filter(None, args.policies.split(",")):
         name, sep, path = item.partition("=")
@@ -58,31 +69,50 @@ def main() -> None:
         f"| regrasp success |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for kind, spec in load_catalogue().fruits.items():
-        if args.fruits != "all" and kind not in args.fruits.split(","):
-            continue
-        for size in spec.sizes:
-            if args.sizes != "all" and size not in args.sizes.split(","):
-                continue
-            for name, controller, checkpoint in rows:
-                policy = {"checkpoint": checkpoint, "samples": args.samples if checkpoint else 1}
-                base = RolloutConfig(controller, kind, size, args.episodes, args.seed, **policy)
-                fresh = run_rollouts(base, progress=False)
-                same = {
-                    key: float("nan") for key in ("bruise_pct", "stiffness_pct", "success_rate")
-                }
-                if args.regrasps:
-                    same = run_rollouts(
-                        replace(base, episodes=args.regrasps, same_fruit=True), progress=False
-                    )
-                print(
-                    f"| {kind} | {size} | {name} | {fresh['success_rate']:.0%} "
-                    f"| {fresh['drop_rate']:.0%} | {fresh['miss_rate']:.0%} "
-                    f"| {fresh['hold_force_n']:.2f} | {fresh['bruise_pct']:.2f} "
-                    f"| {same['bruise_pct']:.2f} | {same['stiffness_pct']:.1f} "
-                    f"| {same['success_rate']:.0%} |",
-                    flush=True,
-                )
+    tasks = [
+        (kind, size, name, controller, checkpoint, args)
+        for kind, spec in load_catalogue().fruits.items()
+        if args.fruits == "all" or kind in args.fruits.split(",")
+        for size in spec.sizes
+        if args.sizes == "all" or size in args.sizes.split(",")
+        for name, controller, checkpoint in rows
+    ]
+    if args.jobs == 1:
+        for task in tasks:
+            print(table_row(*task), flush=True)
+        return
+    threads = max(1, (os.cpu_count() or 1) // args.jobs)
+    # spawn, not fork: MuJoCo's EGL context and torch's thread pool do not survive a fork.
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(
+        args.jobs, context, initializer=torch.set_num_threads, initargs=(threads,)
+    ) as pool:
+        for future in [pool.submit(table_row, *task) for task in tasks]:
+            print(future.result(), flush=True)
+
+
+def table_row(
+    kind: str,
+    size: str,
+    name: str,
+    controller: str,
+    checkpoint: str | None,
+    args: argparse.Namespace,
+) -> str:
+    """One markdown row: fresh-fruit episodes, then the regrasp protocol on one fruit."""
+    policy = {"checkpoint": checkpoint, "samples": args.samples if checkpoint else 1}
+    base = RolloutConfig(controller, kind, size, args.episodes, args.seed, **policy)
+    fresh = run_rollouts(base, progress=False)
+    same = {key: float("nan") for key in ("bruise_pct", "stiffness_pct", "success_rate")}
+    if args.regrasps:
+        same = run_rollouts(replace(base, episodes=args.regrasps, same_fruit=True), progress=False)
+    return (
+        f"| {kind} | {size} | {name} | {fresh['success_rate']:.0%} "
+        f"| {fresh['drop_rate']:.0%} | {fresh['miss_rate']:.0%} "
+        f"| {fresh['hold_force_n']:.2f} | {fresh['bruise_pct']:.2f} "
+        f"| {same['bruise_pct']:.2f} | {same['stiffness_pct']:.1f} "
+        f"| {same['success_rate']:.0%} |"
+    )
 
 
 if __name__ == "__main__":
