@@ -7,7 +7,7 @@ import math
 
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from dexfruit.fruitsplat.analysis import BruiseThresholds, bruise_metrics, compare_metrics
@@ -155,6 +155,9 @@ def test_box_and_opacity_filter() -> None:
     min_opacity=st.floats(0.0, 1.0),
     seed=st.integers(0, 2**16),
 )
+@example(
+    fruit_t=0.0, bruise_t=0.0, min_opacity=0.0, seed=320
+)  # all bruised: was 100.00000000000001
 def test_thresholds_respected(
     fruit_t: float, bruise_t: float, min_opacity: float, seed: int
 ) -> None:

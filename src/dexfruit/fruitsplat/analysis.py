@@ -144,11 +144,13 @@ def bruise_metrics(splat: GaussianSplat, thresholds: BruiseThresholds = BruiseTh
     bruised = kept & (s.bruise_prob > thresholds.bruise)
     n_fruit, n_bruised = int(kept.sum()), int(bruised.sum())
     area = shown_area(s.select(kept)).double()
-    area_fruit = float(area.sum())
     area_bruised = float(area[bruised[kept]].sum())
+    # Total = bruised + clean (not area.sum(), summed in another order) and the ratio taken
+    # before the * 100, so that an all-bruised fruit is 100 %, not 100.00000000000001 %.
+    area_fruit = area_bruised + float(area[~bruised[kept]].sum())
     return {
         "bruise_pct": 100.0 * n_bruised / n_fruit if n_fruit else 0.0,
-        "bruise_pct_area": 100.0 * area_bruised / area_fruit if area_fruit else 0.0,
+        "bruise_pct_area": 100.0 * (area_bruised / area_fruit) if area_fruit else 0.0,
         "n_gaussians": len(s),
         "n_fruit": n_fruit,
         "n_bruised": n_bruised,
