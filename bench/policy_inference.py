@@ -5,11 +5,11 @@ Builds a randomly initialised paper-profile policy (resnet34 wrist + resnet18 ta
 chunk at batch 1, preprocessing included, both paths alternating on the same inputs and
 the same initial noise (their actions compared free and in contact); then the cpu
 profile's fast path, one draw and the median of 8 (`--samples 8`). Then the fast path's
-parts (encoders, one U-Net step) and this machine's floor for the paper model: the
-encoders' FLOPs at the best GEMM rate measured here plus 16 reads of the U-Net's per-step
-weights at the measured weight-streaming bandwidth; a floor above the 250 ms target means
-no fp32 implementation meets it on this machine. Prints ``key=value`` lines,
-``speedup=X.XX`` last. docs/policy.md records the figures.
+parts (encoders; one U-Net step with and without MKL-packed weights, interleaved) and this
+machine's floor for the paper model: the encoders' FLOPs at the best GEMM rate measured
+here plus 16 reads of the U-Net's per-step weights at the measured weight-streaming
+bandwidth; a floor above the 250 ms target means no fp32 implementation meets it here.
+Prints ``key=value`` lines, ``speedup=X.XX`` last. docs/policy.md records the figures.
 
     python bench/policy_inference.py [--threads 1] [--repeats 5]
 """
@@ -28,11 +28,13 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from dexfruit.policy import Policy
+from dexfruit.policy import model as unet_module
 from dexfruit.policy.config import PolicyConfig, cpu_config, paper_config
 from dexfruit.policy.model import DiffusionPolicy
 from dexfruit.rotations import POSE_DIM
 
 TARGET_MS = 250.0
+PACKED_AVAILABLE = unet_module.MKL_PACKED_GEMM
 
 
 def observations(size: int, contact: bool, seed: int = 0) -> list[dict[str, np.ndarray]]:
@@ -111,7 +113,12 @@ def parts(policy: Policy, history: list[dict[str, np.ndarray]], repeats: int) ->
         step = lambda: model.unet.forward_film(x, films, fast=True)  # noqa: E731
         step()
         encoder_ms = statistics.median(call_ms(encode) for _ in range(repeats))
-        step_ms = statistics.median(call_ms(step) for _ in range(4 * repeats))
+        step_ms, addmm_ms = [], []  # interleaved: MKL-packed weights vs plain addmm
+        for _ in range(4 * repeats):
+            step_ms.append(call_ms(step))
+            unet_module.MKL_PACKED_GEMM = False
+            addmm_ms.append(call_ms(step))
+            unet_module.MKL_PACKED_GEMM = PACKED_AVAILABLE
     per_step = ("step_encoder", "film_step", "film_cond")  # computed once per chunk
     step_bytes = sum(
         p.numel() * p.element_size()
@@ -120,7 +127,8 @@ def parts(policy: Policy, history: list[dict[str, np.ndarray]], repeats: int) ->
     )
     return {
         "encoder_ms": encoder_ms,
-        "unet_step_ms": step_ms,
+        "unet_step_ms": statistics.median(step_ms),
+        "unet_step_addmm_ms": statistics.median(addmm_ms),
         "encoder_gflop": counter.get_total_flops() / 1e9,
         "unet_step_mb": step_bytes / 1e6,
     }
@@ -179,7 +187,8 @@ def main() -> None:
     print(
         f"fast_parts: encoders_ms={split['encoder_ms']:.1f} ({split['encoder_gflop']:.1f} GFLOP)"
         f" unet_step_ms={split['unet_step_ms']:.1f} x {steps}"
-        f" ({split['unet_step_mb']:.0f} MB of weights per step)"
+        f" ({split['unet_step_mb']:.0f} MB of weights per step;"
+        f" without MKL-packed weights {split['unet_step_addmm_ms']:.1f})"
     )
     print(f"machine_rates: gemm_gflops={gflops:.0f} weight_stream_gbps={gbps:.1f}")
     print(

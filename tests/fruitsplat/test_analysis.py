@@ -155,9 +155,8 @@ def test_box_and_opacity_filter() -> None:
     min_opacity=st.floats(0.0, 1.0),
     seed=st.integers(0, 2**16),
 )
-@example(
-    fruit_t=0.0, bruise_t=0.0, min_opacity=0.0, seed=320
-)  # all bruised: was 100.00000000000001
+# All kept Gaussians bruised: bruise_pct_area came out at 100.00000000000001.
+@example(fruit_t=0.0, bruise_t=0.0, min_opacity=0.0, seed=320)
 def test_thresholds_respected(
     fruit_t: float, bruise_t: float, min_opacity: float, seed: int
 ) -> None:

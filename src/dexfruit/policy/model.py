@@ -163,11 +163,12 @@ def packed_linear(module: nn.Module, x: torch.Tensor, weight: torch.Tensor) -> t
 
     At 4-32 rows (a batch-1 U-Net step) MKL's GEMM spends much of its time packing the
     weight on every call; packing once per (module, row count) and reusing it cut the
-    paper U-Net's step from 25.5 to 19.9 ms on a 2-core Xeon (BENCHMARKS.md), with the
-    same result as ``F.linear``. The cache follows the weight's address and version
-    counter, so a ``load_state_dict``, an optimiser step, an EMA update or a ``.data`` swap
-    repacks instead of going stale. It holds one packed copy per row count (+245 MB for
-    the paper U-Net). Elsewhere (no MKL, autograd, GPU) it is a plain ``addmm``.
+    paper U-Net's step from 23-25 to 18-19 ms on a 2-core Xeon (`bench/policy_inference.py`,
+    BENCHMARKS.md), with the same result as ``F.linear``. The cache follows the weight's
+    address and version counter, so a ``load_state_dict``, an optimiser step, an EMA update
+    or a ``.data`` swap repacks instead of going stale. It holds one packed copy per row
+    count (+245 MB for the paper U-Net). Elsewhere (no MKL, autograd, GPU) it is a plain
+    ``addmm``.
     """
     bias = module.bias
     if (
@@ -181,7 +182,7 @@ def packed_linear(module: nn.Module, x: torch.Tensor, weight: torch.Tensor) -> t
         return torch.addmm(bias[:, None], weight, x.T).T
     rows = x.shape[0]
     cache = _packed_weights.setdefault(module, {})
-    version = (weight.data_ptr(), module.weight._version)
+    version = (module.weight.data_ptr(), module.weight._version)
     entry = cache.get(rows)
     if entry is None or entry[0] != version:
         entry = (version, torch.ops.mkl._mkl_reorder_linear_weight(weight, rows))
