@@ -50,6 +50,7 @@ def main() -> None:
         "--policies", default="", help="comma list of NAME=RUN_DIR (trained policies)"
     )
     parser.add_argument("--samples", type=int, default=1, help="policy chunks per prediction")
+    parser.add_argument("--device", default="cpu", help="torch device of the policies")
     parser.add_argument("--fruits", default="all", help="comma list of fruit kinds")
     parser.add_argument("--sizes", default="all", help="comma list of size classes")
     parser.add_argument("--jobs", type=int, default=1, help="rows run at a time (processes)")
@@ -100,7 +101,11 @@ def table_row(
     args: argparse.Namespace,
 ) -> str:
     """One markdown row: fresh-fruit episodes, then the regrasp protocol on one fruit."""
-    policy = {"checkpoint": checkpoint, "samples": args.samples if checkpoint else 1}
+    policy = {
+        "checkpoint": checkpoint,
+        "samples": args.samples if checkpoint else 1,
+        "device": args.device,
+    }
     base = RolloutConfig(controller, kind, size, args.episodes, args.seed, **policy)
     fresh = run_rollouts(base, progress=False)
     same = {key: float("nan") for key in ("bruise_pct", "stiffness_pct", "success_rate")}

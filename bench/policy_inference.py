@@ -10,8 +10,10 @@ machine's floor for the paper model: the encoders' FLOPs at the best GEMM rate m
 here plus 16 reads of the U-Net's per-step weights at the measured weight-streaming
 bandwidth; a floor above the 250 ms target means no fp32 implementation meets it here.
 Prints ``key=value`` lines, ``speedup=X.XX`` last. docs/policy.md records the figures.
+``--device cuda`` runs the same on a GPU (rates measured there; the packed-weight
+comparison is then addmm against addmm).
 
-    python bench/policy_inference.py [--threads 1] [--repeats 5]
+    python bench/policy_inference.py [--threads 1] [--repeats 5] [--device cuda]
 """
 
 from __future__ import annotations
@@ -59,26 +61,29 @@ def observations(size: int, contact: bool, seed: int = 0) -> list[dict[str, np.n
     return history
 
 
-def build(config: PolicyConfig, fast: bool) -> Policy:
+def build(config: PolicyConfig, fast: bool, device: torch.device) -> Policy:
     torch.manual_seed(0)
-    return Policy(DiffusionPolicy(config), fast=fast)
+    return Policy(DiffusionPolicy(config), fast=fast, device=device)
 
 
-def call_ms(fn: Callable[[], object]) -> float:
+def call_ms(fn: Callable[[], object], device: torch.device) -> float:
+    """Wall time of ``fn()``, waiting for the GPU's queued work when there is a GPU."""
     start = time.perf_counter()
     fn()
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
     return (time.perf_counter() - start) * 1000
 
 
 def time_ms(
     policy: Policy, history: list[dict[str, np.ndarray]], noise: torch.Tensor | None
 ) -> float:
-    return call_ms(lambda: policy.predict_chunk(history, noise))
+    return call_ms(lambda: policy.predict_chunk(history, noise), policy.device)
 
 
-def best_ms(fn: Callable[[], object], repeats: int) -> float:
+def best_ms(fn: Callable[[], object], repeats: int, device: torch.device) -> float:
     fn()
-    return min(call_ms(fn) for _ in range(repeats))
+    return min(call_ms(fn, device) for _ in range(repeats))
 
 
 def cpu_name() -> str:
@@ -88,18 +93,18 @@ def cpu_name() -> str:
     return names[0] if names else platform.processor() or platform.machine()
 
 
-def machine_rates() -> tuple[float, float]:
+def machine_rates(device: torch.device) -> tuple[float, float]:
     """(GEMM GFLOP/s, weight-streaming GB/s): a 2048^3 matmul and a GEMV on 256 MB."""
-    a, b = torch.randn(2048, 2048), torch.randn(2048, 2048)
-    gflops = 2 * 2048**3 / best_ms(lambda: a @ b, 5) / 1e6
-    weights, x = torch.randn(8192, 8192), torch.randn(8192)
-    gbps = weights.numel() * 4 / best_ms(lambda: torch.mv(weights, x), 5) / 1e6
+    a, b = torch.randn(2048, 2048, device=device), torch.randn(2048, 2048, device=device)
+    gflops = 2 * 2048**3 / best_ms(lambda: a @ b, 5, device) / 1e6
+    weights, x = torch.randn(8192, 8192, device=device), torch.randn(8192, device=device)
+    gbps = weights.numel() * 4 / best_ms(lambda: torch.mv(weights, x), 5, device) / 1e6
     return gflops, gbps
 
 
 def parts(policy: Policy, history: list[dict[str, np.ndarray]], repeats: int) -> dict[str, float]:
     """Fast-path encoder and per-step U-Net times (median ms), FLOPs and per-step bytes."""
-    model, config = policy.model, policy.config
+    model, config, device = policy.model, policy.config, policy.device
     with torch.inference_mode():
         batch = policy.batch(history)
         encode = lambda: model.global_condition(batch, fast=True)  # noqa: E731
@@ -107,17 +112,17 @@ def parts(policy: Policy, history: list[dict[str, np.ndarray]], repeats: int) ->
             cond = encode()
         scheduler = model._inference_scheduler()
         cond_terms = model.unet.film_cond_terms(cond)
-        step_terms = model.unet.film_step_terms(scheduler.timesteps)
+        step_terms = model.unet.film_step_terms(scheduler.timesteps.to(device))
         films = [c + s[0] for c, s in zip(cond_terms, step_terms, strict=True)]
-        x = torch.randn(1, config.horizon, POSE_DIM)
+        x = torch.randn(1, config.horizon, POSE_DIM, device=device)
         step = lambda: model.unet.forward_film(x, films, fast=True)  # noqa: E731
         step()
-        encoder_ms = statistics.median(call_ms(encode) for _ in range(repeats))
+        encoder_ms = statistics.median(call_ms(encode, device) for _ in range(repeats))
         step_ms, addmm_ms = [], []  # interleaved: MKL-packed weights vs plain addmm
         for _ in range(4 * repeats):
-            step_ms.append(call_ms(step))
+            step_ms.append(call_ms(step, device))
             unet_module.MKL_PACKED_GEMM = False
-            addmm_ms.append(call_ms(step))
+            addmm_ms.append(call_ms(step, device))
             unet_module.MKL_PACKED_GEMM = PACKED_AVAILABLE
     per_step = ("step_encoder", "film_step", "film_cond")  # computed once per chunk
     step_bytes = sum(
@@ -141,12 +146,15 @@ def main() -> None:
     )
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--repeats", type=int, default=5, help="timed chunks per path")
+    parser.add_argument("--device", default="cpu", help="torch device: cpu, cuda, cuda:1, ...")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    print(f"machine={cpu_name()!r} threads={args.threads}")
+    device = torch.device(args.device)
+    gpu = f" gpu={torch.cuda.get_device_name(device)!r}" if device.type == "cuda" else ""
+    print(f"machine={cpu_name()!r} threads={args.threads}{gpu}")
 
     config = paper_config()
-    naive, fast = build(config, fast=False), build(config, fast=True)
+    naive, fast = build(config, False, device), build(config, True, device)
     fast.model.load_state_dict(naive.model.state_dict())
     history = observations(config.image_size, contact=False)
     noise = torch.randn(1, config.horizon, POSE_DIM, generator=torch.Generator().manual_seed(1))
@@ -163,20 +171,20 @@ def main() -> None:
     print(f"max_abs_action_diff={max(np.abs(a - b).max(), contact_diff.max()):.2e}")
     contact_ms = statistics.median(time_ms(fast, contact, noise) for _ in range(args.repeats))
 
-    small = build(cpu_config(), fast=True)
+    small = build(cpu_config(), True, device)
     small_history = observations(small.config.image_size, contact=False)
     small_noise = torch.randn(1, small.config.horizon, POSE_DIM)
     small.predict_chunk(small_history, small_noise)
     cpu_ms = statistics.median(
         time_ms(small, small_history, small_noise) for _ in range(args.repeats)
     )
-    median8 = Policy(small.model, fast=True, samples=8)
+    median8 = Policy(small.model, fast=True, samples=8, device=device)
     median8.predict_chunk(small_history)
     median8_ms = statistics.median(
         time_ms(median8, small_history, None) for _ in range(args.repeats)
     )
     split = parts(fast, history, args.repeats)
-    gflops, gbps = machine_rates()
+    gflops, gbps = machine_rates(device)
     steps = config.num_inference_steps
     floor_ms = split["encoder_gflop"] / gflops * 1000 + steps * split["unet_step_mb"] / gbps
     print(f"naive_ms={naive_ms:.1f}")

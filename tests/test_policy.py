@@ -6,6 +6,7 @@ config, so the whole file takes well under a minute on a 2-core CPU.
 
 from __future__ import annotations
 
+import copy
 import csv
 import json
 
@@ -258,6 +259,48 @@ def test_fast_and_naive_inference_agree(gate: str) -> None:
         for _ in range(2):  # the second call uses the cached blank-image features
             a, b = fast.predict_chunk(history, noise), naive.predict_chunk(history, noise)
             np.testing.assert_allclose(a, b, atol=1e-4)
+
+
+@pytest.mark.parametrize(("variant", "gate"), [("vision_touch", "image"), ("dexfruit", "learned")])
+def test_sampling_keeps_every_tensor_on_the_models_device(variant: str, gate: str) -> None:
+    """On the meta device any tensor left on the CPU (as DDIM's timesteps once were, which
+    crashed sampling, and so validation, on a GPU) fails the op that mixes them. The image
+    gate branches on pixel values, which meta tensors do not have; CUDA covers it below."""
+    config = tiny_config(variant=variant, gate=gate)
+    policy = Policy(DiffusionPolicy(config), device="meta")
+    episode, refs = _episode(1)
+    batch = policy.batch(_obs_history(episode, refs, [2, 3]))
+    noise = torch.zeros(1, config.horizon, 10, device="meta")
+    with torch.inference_mode():
+        for fast in (True, False):
+            actions = policy.model.sample(batch, noise, fast=fast)
+            assert actions.device.type == "meta" and actions.shape == noise.shape
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+@pytest.mark.parametrize("fast", [True, False])
+def test_a_policy_on_the_gpu_gives_the_cpu_actions(fast: bool, monkeypatch) -> None:
+    monkeypatch.setattr(torch.backends.cudnn, "allow_tf32", False)  # TF32 keeps 10 bits
+    config = tiny_config(variant="dexfruit")
+    torch.manual_seed(0)
+    model = DiffusionPolicy(config)
+    cpu = Policy(model, fast=fast)
+    gpu = Policy(copy.deepcopy(model), fast=fast, device="cuda")
+    episode, refs = _episode(1)
+    for steps in ([2, 3], [CONTACT_FROM - 1, CONTACT_FROM], [10, 11]):  # free, mixed, contact
+        history = _obs_history(episode, refs, steps)
+        np.testing.assert_allclose(
+            gpu.predict_chunk(history), cpu.predict_chunk(history), atol=1e-4
+        )
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a CUDA GPU")
+def test_asking_for_a_missing_or_unknown_device_fails_clearly() -> None:
+    model = DiffusionPolicy(tiny_config())
+    with pytest.raises(ValueError, match="sees no CUDA GPU"):
+        Policy(model, device="cuda")
+    with pytest.raises(ValueError, match="unknown torch device 'gpu'"):
+        Policy(model, device="gpu")
 
 
 def test_fast_encoders_match_the_reference_on_blank_images_at_paper_size() -> None:

@@ -65,6 +65,8 @@ def test_rollout_runs_a_checkpoint_in_the_simulator(run_dir, capsys):
             "12",
             "--samples",
             "3",
+            "--device",
+            "cpu",
             "--json",
             "--no-progress",
         ]
@@ -75,6 +77,7 @@ def test_rollout_runs_a_checkpoint_in_the_simulator(run_dir, capsys):
         assert key in report
     assert report["config"]["checkpoint"] == str(run_dir)
     assert report["config"]["samples"] == 3
+    assert report["config"]["device"] == "cpu"
 
 
 def test_policy_rollouts_are_reproducible_and_latency_drops_actions(run_dir):

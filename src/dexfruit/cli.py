@@ -29,6 +29,7 @@ def _rollout(args: argparse.Namespace) -> int:
         checkpoint=args.checkpoint,
         latency_steps=args.latency_steps,
         samples=args.samples,
+        device=args.device,
     )
     report = run_rollouts(config, video_path=args.video, progress=not args.no_progress)
     if not args.episodes_detail:
@@ -257,6 +258,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="K",
         help="with --checkpoint: draw K action chunks per prediction and execute their "
         "element-wise median (robust to single draws that stray; default: %(default)s)",
+    )
+    p.add_argument(
+        "--device",
+        default="cpu",
+        help="with --checkpoint: torch device for the policy, e.g. cuda or cuda:1 "
+        "(default: %(default)s)",
     )
     p.add_argument("--fruit", choices=FRUITS, default="strawberry")
     p.add_argument(

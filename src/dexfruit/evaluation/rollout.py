@@ -41,6 +41,8 @@ class RolloutConfig:
     """Actions dropped at the start of each predicted chunk (the paper's latency rule)."""
     samples: int = 1
     """Policy chunks drawn per prediction; their element-wise median is executed."""
+    device: str = "cpu"
+    """Torch device the policy runs on ("cuda" on a GPU); the simulator stays on the CPU."""
 
 
 def make_controller(config: RolloutConfig, catalogue, spec):
@@ -54,7 +56,9 @@ def make_controller(config: RolloutConfig, catalogue, spec):
     from dexfruit.evaluation.policy_controller import PolicyController
     from dexfruit.policy import Policy
 
-    policy = Policy.load(config.checkpoint, seed=config.seed, samples=config.samples)
+    policy = Policy.load(
+        config.checkpoint, seed=config.seed, samples=config.samples, device=config.device
+    )
     return PolicyController(policy, config.latency_steps)
 
 

@@ -26,6 +26,10 @@ class Policy:
     ``samples`` > 1 draws that many chunks per call and returns their element-wise median:
     the median of K draws keeps the distribution's mode when a few samples stray to another
     phase of the task (on the CPU profile, single draws stray by up to 4 cm; BENCHMARKS.md).
+
+    ``device`` runs the network there (``"cuda"`` for the paper-size policy on a GPU).
+    The sampling noise is always drawn on the CPU, so a seed gives the same actions on every
+    device, to float rounding.
     """
 
     def __init__(
@@ -35,11 +39,18 @@ class Policy:
         seed: int = 0,
         fast: bool = True,
         samples: int = 1,
+        device: str | torch.device = "cpu",
     ) -> None:
         if samples < 1:
             raise ValueError(f"samples must be at least 1, got {samples}")
+        try:
+            self.device = torch.device(device)
+        except RuntimeError as err:  # e.g. "gpu": torch's message lists the valid names
+            raise ValueError(f"unknown torch device {str(device)!r}: {err}") from err
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError(f"device {str(device)!r} asked for, but torch sees no CUDA GPU here")
         self.samples = samples
-        self.model = model.eval().requires_grad_(False)
+        self.model = model.to(self.device).eval().requires_grad_(False)
         self.model.cache_blank_features = True  # weights are frozen from here on
         self.config = model.config
         self.fingerprint = dict(fingerprint) if fingerprint else None
@@ -55,13 +66,15 @@ class Policy:
         seed: int = 0,
         fast: bool = True,
         samples: int = 1,
+        device: str | torch.device = "cpu",
     ) -> Policy:
         """Load a checkpoint directory (or a run's ``checkpoints/last``) with EMA weights.
 
         ``variant``, when given, must match the checkpoint's (else `CheckpointError`).
         """
         model, meta = load_model(path, variant=variant)
-        return cls(model, meta.get("fingerprint"), seed=seed, fast=fast, samples=samples)
+        fingerprint = meta.get("fingerprint")
+        return cls(model, fingerprint, seed=seed, fast=fast, samples=samples, device=device)
 
     def reset(self, seed: int | None = None) -> None:
         """Start of an episode: reseed the sampling noise (same seed -> same actions)."""
@@ -85,7 +98,8 @@ class Policy:
         """Model inputs for one observation history (through `preprocess_frames`)."""
         self.check_observation(obs_history[-1])
         frames = stack_observations(obs_history, self.config)
-        return collate([preprocess_frames(frames, self.config)])
+        batch = collate([preprocess_frames(frames, self.config)])
+        return {key: value.to(self.device) for key, value in batch.items()}
 
     def predict_chunk(
         self, obs_history: Sequence[Mapping[str, np.ndarray]], noise: torch.Tensor | None = None
@@ -99,8 +113,10 @@ class Policy:
         if noise is None:
             noise = torch.randn(shape, generator=self.generator)
         with torch.inference_mode():
-            actions = self.model.sample(self.batch(obs_history), noise, fast=self.fast)
-        return np.median(actions.double().numpy(), axis=0)
+            actions = self.model.sample(
+                self.batch(obs_history), noise.to(self.device), fast=self.fast
+            )
+        return np.median(actions.cpu().double().numpy(), axis=0)
 
     def predict(
         self, obs_history: Sequence[Mapping[str, np.ndarray]], noise: torch.Tensor | None = None

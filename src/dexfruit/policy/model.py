@@ -485,22 +485,26 @@ class DiffusionPolicy(nn.Module):
         ``fast`` computes the FiLM condition terms once per chunk, the step terms of all
         timesteps in one batch, and runs each encoder once on all its frames; ``fast=False``
         is the straightforward reference (same outputs to float rounding).
+
+        Runs on the device of ``noise``, which must be the model's; the scheduler's
+        timesteps stay on the CPU, where DDIM indexes its coefficient tables with them.
         """
         scheduler = self._inference_scheduler()
         cond = self.global_condition(batch, fast=fast)
         if len(cond) == 1:
             cond = cond.expand(len(noise), -1)
         x = noise
+        timesteps = scheduler.timesteps.to(noise.device)
         if fast:
             cond_terms = self.unet.film_cond_terms(cond)
-            step_terms = self.unet.film_step_terms(scheduler.timesteps)
+            step_terms = self.unet.film_step_terms(timesteps)
             for k, t in enumerate(scheduler.timesteps):
                 films = [c + s[k] for c, s in zip(cond_terms, step_terms, strict=True)]
                 eps = self.unet.forward_film(x, films, fast=True)
                 x = scheduler.step(eps, t, x).prev_sample
         else:
-            for t in scheduler.timesteps:
-                eps = self.unet(x, t.expand(len(x)), cond)
+            for t, t_device in zip(scheduler.timesteps, timesteps, strict=True):
+                eps = self.unet(x, t_device.expand(len(x)), cond)
                 x = scheduler.step(eps, t, x).prev_sample
         return self.action_normalizer.unnormalize(x)
 
