@@ -3,7 +3,7 @@ VENV := .venv
 STAMP := $(VENV)/.installed-stamp
 export MUJOCO_GL ?= egl
 
-.PHONY: setup demo test lint bench clean
+.PHONY: setup demo test lint bench gpu-check clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	bash scripts/setup.sh
@@ -30,6 +30,13 @@ bench: setup
 	$(VENV)/bin/python bench/data_loading.py
 	$(VENV)/bin/python bench/grasp_table.py
 	$(VENV)/bin/python bench/grasp_table.py --controllers expert --episodes 20 --regrasps 0
+
+## On a machine with a CUDA GPU: the GPU-only tests (skipped elsewhere) and the policy
+## inference bench on the GPU. It fails when torch sees no GPU, so a skip is not a pass.
+gpu-check: setup
+	$(VENV)/bin/python -c "import torch, sys; sys.exit(0 if torch.cuda.is_available() else 'error: torch sees no CUDA GPU')"
+	$(VENV)/bin/pytest tests/test_policy.py tests/fruitsplat/test_rasterizer.py -k "gpu or cuda"
+	$(VENV)/bin/python bench/policy_inference.py --device cuda --repeats 10
 
 clean:
 	rm -rf outputs .pytest_cache .ruff_cache
