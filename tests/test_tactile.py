@@ -31,6 +31,19 @@ def test_to_gray_is_the_channel_mean() -> None:
     np.testing.assert_allclose(gray, [[20.0, 764.0 / 3.0]])
 
 
+@given(
+    st.lists(st.integers(1, 5), min_size=2, max_size=4).flatmap(
+        lambda shape: arrays(np.uint8, (*shape, 3))
+    )
+)
+def test_to_gray_is_bit_identical_to_the_float32_channel_sum(image: np.ndarray) -> None:
+    """Stores recorded with the channel-sum version keep matching what inference computes."""
+    expected = image.sum(axis=-1, dtype=np.float32) / np.float32(3.0)
+    gray = to_gray(image)
+    assert gray.dtype == np.float32 and gray.shape == image.shape[:-1]
+    np.testing.assert_array_equal(gray, expected)
+
+
 def test_difference_image_by_hand() -> None:
     frame = np.array([[[10, 20, 30], [0, 0, 0]], [[100, 100, 100], [3, 0, 0]]], dtype=np.uint8)
     reference = np.array(
