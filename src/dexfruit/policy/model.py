@@ -494,17 +494,16 @@ class DiffusionPolicy(nn.Module):
         if len(cond) == 1:
             cond = cond.expand(len(noise), -1)
         x = noise
-        timesteps = scheduler.timesteps.to(noise.device)
         if fast:
             cond_terms = self.unet.film_cond_terms(cond)
-            step_terms = self.unet.film_step_terms(timesteps)
+            step_terms = self.unet.film_step_terms(scheduler.timesteps.to(x.device))
             for k, t in enumerate(scheduler.timesteps):
                 films = [c + s[k] for c, s in zip(cond_terms, step_terms, strict=True)]
                 eps = self.unet.forward_film(x, films, fast=True)
                 x = scheduler.step(eps, t, x).prev_sample
         else:
-            for t, t_device in zip(scheduler.timesteps, timesteps, strict=True):
-                eps = self.unet(x, t_device.expand(len(x)), cond)
+            for t in scheduler.timesteps:
+                eps = self.unet(x, t.to(x.device).expand(len(x)), cond)
                 x = scheduler.step(eps, t, x).prev_sample
         return self.action_normalizer.unnormalize(x)
 

@@ -27,8 +27,6 @@ count so tau holds at any resolution."""
 
 # (v / 255)**2 for every uint8 value: squaring via a table is exact and cheap.
 _SQUARED = (np.arange(256, dtype=np.float64) / 255.0) ** 2
-
-
 _ONES3 = np.ones(3, dtype=np.float32)
 
 
@@ -46,9 +44,9 @@ def to_gray(image: np.ndarray) -> np.ndarray:
     float image in [0, 1] can never be mistaken for grey levels.
     """
     _check_rgb("image", image)
-    # A matmul with ones, not ``sum(axis=-1)``: numpy reduces a length-3 axis ~15x slower
-    # (0.21 vs 0.015 ms for a 96 px image), and sums of three uint8 values are exact
-    # integers in float32 either way, so the result is bit-identical.
+    # A matmul with ones, not ``sum(axis=-1)``: numpy reduces a length-3 axis 12-15x slower
+    # (96 px image; BENCHMARKS.md), and sums of three uint8 values are exact integers in
+    # float32 either way, so the result is bit-identical.
     return (image.astype(np.float32) @ _ONES3) / np.float32(3.0)
 
 
