@@ -24,7 +24,7 @@ from dexfruit.policy.inference import Policy
 from dexfruit.policy.model import MKL_PACKED_GEMM, DiffusionPolicy, conv1d
 from dexfruit.policy.normalizer import MinMaxNormalizer
 from dexfruit.policy.preprocess import collate, preprocess_frames
-from dexfruit.policy.train import TrainingDiverged, train
+from dexfruit.policy.train import EMA, TrainingDiverged, train
 from dexfruit.tactile import TAU, tactile_energy
 
 SIZE = 32
@@ -155,6 +155,34 @@ def test_dataset_and_predict_paths_give_identical_tensors(store_path: str) -> No
         batch = policy.batch(_obs_history(ep, _episode(episode)[1], steps))
         for key in ("wrist", "tactile", "pose", "energy", "contact"):
             assert torch.equal(batch[key][0], item[key]), key
+
+
+@pytest.mark.parametrize(
+    ("variant", "gate"), [("dexfruit", "image"), ("dexfruit", "features"), ("vision", "image")]
+)
+def test_cached_frames_give_the_same_windows_as_reading_the_store(
+    store_path: str, variant: str, gate: str
+) -> None:
+    for split in ("train", "val"):
+        cached = PolicyDataset(store_path, tiny_config(variant=variant, gate=gate), split)
+        read = PolicyDataset(
+            store_path, tiny_config(variant=variant, gate=gate, frame_cache_mb=0), split
+        )
+        assert cached.cached and not read.cached and len(cached) == len(read) > 0
+        for idx in range(len(read)):  # every window, episode edges (padding) included
+            a, b = cached[idx], read[idx]
+            assert a.keys() == b.keys()
+            for key in a:
+                assert torch.equal(a[key], b[key]), (split, idx, key)
+
+
+def test_frames_over_the_cache_budget_are_read_from_the_store(store_path: str) -> None:
+    need = PolicyDataset(store_path, tiny_config(frame_cache_mb=0), "train").cache_bytes()
+    fits = PolicyDataset(store_path, tiny_config(frame_cache_mb=1.01 * need / 2**20), "train")
+    assert fits.cached
+    assert sum(t.numel() * t.element_size() for t in fits._frames.values()) == need
+    over = PolicyDataset(store_path, tiny_config(frame_cache_mb=0.99 * need / 2**20), "train")
+    assert not over.cached
 
 
 def test_energy_matches_the_store_and_the_image_gate_blanks_exact_steps(store_path: str) -> None:
@@ -382,6 +410,24 @@ def test_blanked_wrist_stays_black_under_augmentation() -> None:
 
 
 # -- training, checkpoints, resume, NaN ----------------------------------------------------
+
+
+def test_ema_moves_each_weight_by_the_scheduled_decay() -> None:
+    config = tiny_config()
+    torch.manual_seed(0)
+    model = DiffusionPolicy(config)
+    ema = EMA(model, config)
+    ema.step = 40
+    decay = 1 - (1 + 40 / config.ema_inv_gamma) ** -config.ema_power
+    assert ema.decay() == pytest.approx(decay)
+    before = [p.clone() for p in ema.model.parameters()]
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(torch.randn_like(p))
+    ema.update(model)
+    for old, new, current in zip(before, ema.model.parameters(), model.parameters(), strict=True):
+        torch.testing.assert_close(new, decay * old + (1 - decay) * current)
+    assert ema.step == 41
 
 
 def test_train_checkpoint_resume_and_load(store_path: str, tmp_path) -> None:

@@ -19,9 +19,10 @@ def use_passive_openmp_waiting() -> None:
 
     libgomp's default spin keeps both cores of a small machine busy after every torch op,
     starving whatever runs next in other threads or processes: the numba rasterizer
-    (bench/rasterizer.py 19.2 -> 25.8 it/s) and the DataLoader workers of training (an
-    epoch of the cpu profile 91-95 s -> 84-85 s). Single-process inference with many small
-    ops is ~15% slower with it, so commands opt in. libgomp reads OMP_WAIT_POLICY once,
+    (bench/rasterizer.py 19.2 -> 25.8 it/s) and DataLoader workers (a cpu-profile epoch
+    with one worker 91-95 s -> 84-85 s). Single-process work with many small torch ops is
+    slower with it (inference ~15 %; a cpu-profile training step 254 vs 340-440 ms), so
+    commands opt in. libgomp reads OMP_WAIT_POLICY once,
     when torch loads: call this before torch is imported. An explicit setting wins.
     """
     if "torch" not in _sys.modules:

@@ -130,7 +130,8 @@ def _scan(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    use_passive_openmp_waiting()  # DataLoader workers need the cores; before torch loads
+    if args.num_workers:  # DataLoader workers need the cores; before torch loads
+        use_passive_openmp_waiting()
     from dexfruit.policy.train import run_from_args
 
     return run_from_args(args)

@@ -216,22 +216,31 @@ class SequenceSampler:
             self._pid = os.getpid()
         return self._arrays
 
-    def sample_sequence(self, idx: int) -> dict[str, np.ndarray]:
-        """Window ``idx``: key -> (horizon or first-k, ...) plus ``<key>_ref`` frames."""
+    def read(self, key: str, steps: np.ndarray) -> np.ndarray:
+        """``key`` at the given buffer steps (any order, repeats allowed)."""
+        if key in self._cache:
+            return self._cache[key][steps]
+        array = self._lazy_arrays()[key]
+        if isinstance(array, _FrameReader):
+            return array(steps)
+        lo, hi = int(steps.min()), int(steps.max()) + 1
+        return array[lo:hi][steps - lo]
+
+    def references(self, episode: int) -> dict[str, np.ndarray]:
+        """The episode's tactile reference frames, as ``<key>_ref``."""
+        return {f"{key}_ref": refs[episode] for key, refs in self._references.items()}
+
+    def sample_sequence(self, idx: int, keys: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+        """Window ``idx``: key -> (horizon or first-k, ...) plus ``<key>_ref`` frames.
+
+        ``keys`` limits the read to some of the sampler's keys (default: all).
+        """
         row = self.indices[idx]
-        sample: dict[str, np.ndarray] = {}
-        arrays = self._lazy_arrays()
-        for key in self.keys:
-            steps = window_steps(row, self.key_first_k.get(key, self.horizon))
-            if key in self._cache:
-                sample[key] = self._cache[key][steps]
-            elif isinstance(arrays[key], _FrameReader):
-                sample[key] = arrays[key](steps)
-            else:
-                lo, hi = int(steps[0]), int(steps[-1]) + 1
-                sample[key] = arrays[key][lo:hi][steps - lo]
-        for key, refs in self._references.items():
-            sample[f"{key}_ref"] = refs[row[4]]
+        sample = {
+            key: self.read(key, window_steps(row, self.key_first_k.get(key, self.horizon)))
+            for key in (self.keys if keys is None else keys)
+        }
+        sample |= self.references(int(row[4]))
         sample["episode"] = np.asarray(row[4], dtype=np.int64)
         return sample
 

@@ -91,6 +91,11 @@ class PolicyConfig:
     ema_max_decay: float = 0.9999
     val_ratio: float = 0.1
     num_workers: int = 0
+    frame_cache_mb: float = 4096
+    """Training keeps each split's preprocessed observation frames in RAM when they fit in
+    this many MB (0: never), so a batch is a gather instead of decoding and preprocessing
+    every window again. The cpu profile's 160 demos take ~1.1 GB; the paper's 224 px frames
+    ~1 MB each. Larger stores are read frame by frame, as with 0."""
     checkpoint_every: int = 50
     """Epochs between numbered checkpoints (`last` is written every epoch)."""
     val_every: int = 1
@@ -174,8 +179,8 @@ def paper_config(**overrides: Any) -> PolicyConfig:
 def cpu_config(**overrides: Any) -> PolicyConfig:
     """A small model for a 2-core CPU: 64 px, narrow ResNet-10t encoders, 64-D features.
 
-    ~0.5 s per batch of 32 on the 2-core dev machine, so an epoch of 80
-    demonstrations takes ~1.5 minutes (docs/policy.md); train tens of epochs for quality.
+    ~0.2 s per batch of 32 on a 2-core Xeon with the frames cached, so an epoch of 160
+    demonstrations takes ~75 s (docs/policy.md); train tens of epochs for quality.
     """
     settings: dict[str, Any] = {
         "profile": "cpu",

@@ -10,9 +10,10 @@ from typing import Any, Literal
 import numpy as np
 import torch
 from torch.utils.data import Dataset
+from tqdm import tqdm
 
 from dexfruit.data import EpisodeStore
-from dexfruit.data.sampler import SequenceSampler, train_val_split
+from dexfruit.data.sampler import SequenceSampler, train_val_split, window_steps
 from dexfruit.policy.config import PolicyConfig
 from dexfruit.policy.preprocess import needed_keys, preprocess_frames
 
@@ -24,33 +25,88 @@ class PolicyDataset(Dataset):
 
     Items: the `preprocess_frames` tensors of the ``n_obs_steps`` observation frames plus
     ``action`` (horizon, 10) float32 in real units. Each DataLoader worker opens the store.
+
+    `preprocess_frames` works step by step, so when the split's frames fit in
+    ``config.frame_cache_mb`` they are preprocessed once, an episode at a time, and a
+    window gathers its steps from that cache: the same tensors (a test compares the two
+    ways) without reading and preprocessing each frame again in every epoch.
     """
 
     def __init__(
-        self, store_path: str | Path, config: PolicyConfig, split: Literal["train", "val"]
+        self,
+        store_path: str | Path,
+        config: PolicyConfig,
+        split: Literal["train", "val"],
+        progress: bool = False,
     ) -> None:
         store = EpisodeStore.open(store_path, mode="r")
         train, val = train_val_split(store.n_episodes, config.val_ratio, config.seed)
         self.config = config
         self.episode_mask = train if split == "train" else val
-        keys = [k for k in needed_keys(config) if k in PER_STEP_KEYS]
+        self.frame_keys = [k for k in needed_keys(config) if k in PER_STEP_KEYS]
         self.sampler = SequenceSampler(
             store,
-            (*keys, "action"),
+            (*self.frame_keys, "action"),
             horizon=config.horizon,
             n_obs_steps=config.n_obs_steps,
             n_action_steps=config.n_action_steps,
             episode_mask=self.episode_mask,
         )
+        self._episode_ends = np.asarray(store.episode_ends, dtype=np.int64)
+        self._frames: dict[str, torch.Tensor] | None = None
+        self._cache_row = np.zeros(0, dtype=np.int64)
+        budget = config.frame_cache_mb * 2**20
+        if len(self.sampler) and budget > 0 and self.cache_bytes() <= budget:
+            self._build_cache(progress, f"caching {split} frames")
 
     def __len__(self) -> int:
         return len(self.sampler)
 
+    @property
+    def cached(self) -> bool:
+        """Whether windows are gathered from preprocessed frames in RAM."""
+        return self._frames is not None
+
+    def _episode_steps(self, episode: int) -> np.ndarray:
+        start = int(self._episode_ends[episode - 1]) if episode else 0
+        return np.arange(start, int(self._episode_ends[episode]))
+
+    def _preprocessed(self, episode: int, steps: np.ndarray) -> dict[str, torch.Tensor]:
+        frames = {k: self.sampler.read(k, steps) for k in self.frame_keys}
+        return preprocess_frames(frames | self.sampler.references(episode), self.config)
+
+    def cache_bytes(self) -> int:
+        """RAM the split's preprocessed frames take (all steps of its episodes)."""
+        episodes = np.flatnonzero(self.episode_mask)
+        if not len(episodes):
+            return 0
+        first = int(episodes[0])
+        one = self._preprocessed(first, self._episode_steps(first)[:1])
+        frame_bytes = sum(t.numel() * t.element_size() for t in one.values())
+        return frame_bytes * sum(len(self._episode_steps(int(e))) for e in episodes)
+
+    def _build_cache(self, progress: bool, description: str) -> None:
+        episodes = np.flatnonzero(self.episode_mask)
+        self._cache_row = np.full(int(self._episode_ends[-1]), -1, dtype=np.int64)
+        parts: list[dict[str, torch.Tensor]] = []
+        row = 0
+        for episode in tqdm(episodes, desc=description, disable=not progress, leave=False):
+            steps = self._episode_steps(int(episode))
+            parts.append(self._preprocessed(int(episode), steps))
+            self._cache_row[steps] = np.arange(row, row + len(steps))
+            row += len(steps)
+        self._frames = {k: torch.cat([part[k] for part in parts]) for k in parts[0]}
+
     def __getitem__(self, idx: int) -> dict[str, torch.Tensor]:
-        window = self.sampler.sample_sequence(idx)
         n_obs = self.config.n_obs_steps
-        frames = {k: v[:n_obs] if k in PER_STEP_KEYS else v for k, v in window.items()}
-        item = preprocess_frames(frames, self.config)
+        if self._frames is not None:
+            rows = self._cache_row[window_steps(self.sampler.indices[idx], n_obs)]
+            item = {k: v[rows] for k, v in self._frames.items()}
+            window = self.sampler.sample_sequence(idx, keys=("action",))
+        else:
+            window = self.sampler.sample_sequence(idx)
+            frames = {k: v[:n_obs] if k in PER_STEP_KEYS else v for k, v in window.items()}
+            item = preprocess_frames(frames, self.config)
         item["action"] = torch.from_numpy(window["action"])
         return item
 

@@ -43,7 +43,9 @@ from dexfruit.policy.dataset import PolicyDataset, data_fingerprint, training_lo
 from dexfruit.policy.model import ACTION_GROUPS, DiffusionPolicy
 from dexfruit.policy.preprocess import collate
 
-RESUMABLE_CHANGES = frozenset({"epochs", "num_workers", "checkpoint_every", "val_every", "extra"})
+RESUMABLE_CHANGES = frozenset(
+    {"epochs", "num_workers", "frame_cache_mb", "checkpoint_every", "val_every", "extra"}
+)
 """Config fields a resumed run may change; anything else would make it another model."""
 METRICS = ("loss", *(f"mse_{name}" for name in ACTION_GROUPS))
 DDP_SIZE_ONE_STRIDE_WARNING = (
@@ -78,8 +80,12 @@ class EMA:
     @torch.no_grad()
     def update(self, model: torch.nn.Module) -> None:
         decay = self.decay()
-        for ema_p, p in zip(self.model.parameters(), model.parameters(), strict=True):
-            ema_p.mul_(decay).add_(p.detach(), alpha=1 - decay)
+        averaged, current = list(self.model.parameters()), list(model.parameters())
+        if len(averaged) != len(current):
+            raise ValueError("EMA: the model has other parameters than its average")
+        # One multi-tensor op per update instead of two per parameter (~100 of them).
+        torch._foreach_mul_(averaged, decay)
+        torch._foreach_add_(averaged, [p.detach() for p in current], alpha=1 - decay)
         for ema_b, b in zip(self.model.buffers(), model.buffers(), strict=True):
             ema_b.copy_(b)
         self.step += 1
@@ -233,8 +239,9 @@ def train(
         warnings.filterwarnings("ignore", message=DDP_SIZE_ONE_STRIDE_WARNING)
     device = accelerator.device
     fingerprint = data_fingerprint(data_path, config)
-    train_set = PolicyDataset(data_path, config, "train")
-    val_set = PolicyDataset(data_path, config, "val")
+    show = progress and accelerator.is_main_process
+    train_set = PolicyDataset(data_path, config, "train", progress=show)
+    val_set = PolicyDataset(data_path, config, "val", progress=show)
     if len(train_set) == 0:
         raise ValueError(f"{data_path} has no training windows for horizon {config.horizon}")
 
@@ -265,7 +272,13 @@ def train(
         ema.step = int(state["ema_step"])
 
     optimizer = torch.optim.AdamW(
-        model.parameters(), lr=config.lr, betas=config.betas, weight_decay=config.weight_decay
+        model.parameters(),
+        lr=config.lr,
+        betas=config.betas,
+        weight_decay=config.weight_decay,
+        # One fused kernel for all parameters: updating the cpu profile's ~100 small
+        # tensors one at a time took 20 of its ~200 ms per step, fused 6 ms.
+        fused=device.type in ("cpu", "cuda"),
     )
     train_loader, val_loader = _loader(train_set, config, True), _loader(val_set, config, False)
     shuffle_generator = train_loader.generator
@@ -299,7 +312,7 @@ def train(
             bar = tqdm(
                 train_loader,
                 desc=f"epoch {epoch + 1}/{config.epochs}",
-                disable=not (progress and accelerator.is_main_process),
+                disable=not show,
                 leave=False,
             )
             for batch in bar:
