@@ -167,11 +167,13 @@ def test_sfm_recovers_the_orbit_up_to_similarity(scan, tmp_path):
     )
     assert [c.name for c in again.cameras] == [c.name for c in result.cameras]
     # The gauge (BA's similarity freedom) drifts with that noise too, so compare after
-    # aligning the second run to the first.
+    # aligning the second run to the first. The noise depends on thread timing: on an idle
+    # machine the runs agree within 0.5 % of the orbit radius, but with a training sharing
+    # the 2 cores one camera moved 1.15 %; 2 % is still 6x tighter than the accuracy bound.
     repeated = np.array([c.c2w[:3, 3] for c in again.cameras])
     s2, r2, t2 = _umeyama(repeated, estimated)
     moved = np.linalg.norm(s2 * repeated @ r2.T + t2 - estimated, axis=1)
-    assert scale * moved.max() < 0.005 * radius
+    assert scale * moved.max() < 0.02 * radius
 
 
 def test_circular_pairs_close_the_loop(tmp_path):
