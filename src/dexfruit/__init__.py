@@ -21,9 +21,9 @@ def use_passive_openmp_waiting() -> None:
     starving whatever runs next in other threads or processes: the numba rasterizer
     (bench/rasterizer.py 19.2 -> 25.8 it/s) and DataLoader workers (a cpu-profile epoch
     with one worker 91-95 s -> 84-85 s). Single-process work with many small torch ops is
-    slower with it (inference ~15 %; a cpu-profile training step 254 vs 340-440 ms), so
-    commands opt in. libgomp reads OMP_WAIT_POLICY once,
-    when torch loads: call this before torch is imported. An explicit setting wins.
+    slower with it (inference ~15 %; a cpu-profile training step 253-298 vs 444-506 ms), so
+    commands opt in. libgomp reads OMP_WAIT_POLICY once, when torch loads: call this
+    before torch is imported. An explicit setting wins.
     """
     if "torch" not in _sys.modules:
         _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")

@@ -52,7 +52,9 @@ class PolicyDataset(Dataset):
             n_action_steps=config.n_action_steps,
             episode_mask=self.episode_mask,
         )
-        self._episode_ends = np.asarray(store.episode_ends, dtype=np.int64)
+        slices = {int(e): store.episode_slice(int(e)) for e in np.flatnonzero(self.episode_mask)}
+        self._episode_steps = {e: np.arange(s.start, s.stop) for e, s in slices.items()}
+        self._n_frames = store.n_frames
         self._frames: dict[str, torch.Tensor] | None = None
         self._cache_row = np.zeros(0, dtype=np.int64)
         budget = config.frame_cache_mb * 2**20
@@ -67,32 +69,28 @@ class PolicyDataset(Dataset):
         """Whether windows are gathered from preprocessed frames in RAM."""
         return self._frames is not None
 
-    def _episode_steps(self, episode: int) -> np.ndarray:
-        start = int(self._episode_ends[episode - 1]) if episode else 0
-        return np.arange(start, int(self._episode_ends[episode]))
-
     def _preprocessed(self, episode: int, steps: np.ndarray) -> dict[str, torch.Tensor]:
         frames = {k: self.sampler.read(k, steps) for k in self.frame_keys}
         return preprocess_frames(frames | self.sampler.references(episode), self.config)
 
     def cache_bytes(self) -> int:
         """RAM the split's preprocessed frames take (all steps of its episodes)."""
-        episodes = np.flatnonzero(self.episode_mask)
-        if not len(episodes):
+        if not self._episode_steps:
             return 0
-        first = int(episodes[0])
-        one = self._preprocessed(first, self._episode_steps(first)[:1])
+        first, steps = next(iter(self._episode_steps.items()))
+        one = self._preprocessed(first, steps[:1])
         frame_bytes = sum(t.numel() * t.element_size() for t in one.values())
-        return frame_bytes * sum(len(self._episode_steps(int(e))) for e in episodes)
+        return frame_bytes * sum(len(steps) for steps in self._episode_steps.values())
 
     def _build_cache(self, progress: bool, description: str) -> None:
-        episodes = np.flatnonzero(self.episode_mask)
-        self._cache_row = np.full(int(self._episode_ends[-1]), -1, dtype=np.int64)
+        self._cache_row = np.full(self._n_frames, -1, dtype=np.int64)
         parts: list[dict[str, torch.Tensor]] = []
         row = 0
-        for episode in tqdm(episodes, desc=description, disable=not progress, leave=False):
-            steps = self._episode_steps(int(episode))
-            parts.append(self._preprocessed(int(episode), steps))
+        episodes = tqdm(
+            self._episode_steps.items(), desc=description, disable=not progress, leave=False
+        )
+        for episode, steps in episodes:
+            parts.append(self._preprocessed(episode, steps))
             self._cache_row[steps] = np.arange(row, row + len(steps))
             row += len(steps)
         self._frames = {k: torch.cat([part[k] for part in parts]) for k in parts[0]}
