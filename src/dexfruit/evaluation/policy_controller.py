@@ -28,8 +28,14 @@ class PolicyController:
         self.latency_steps = latency_steps
 
     def reset(self, obs: dict, info: dict, rng: np.random.Generator | None = None) -> None:
-        del info, rng  # a policy sees only observations
-        self.policy.reset()
+        """Start an episode; `rng` seeds this episode's sampling noise.
+
+        Every episode must draw its own noise: reseeding with one fixed seed made episode
+        k's j-th chunk start from the same noise in every episode, so "24 fresh fruit"
+        were far from 24 independent trials (docs/policy.md).
+        """
+        del info  # a policy sees only observations
+        self.policy.reset(None if rng is None else int(rng.integers(2**63)))
         self.history: deque = deque(
             [obs] * self.policy.config.n_obs_steps, maxlen=self.policy.config.n_obs_steps
         )

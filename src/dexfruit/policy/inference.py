@@ -77,7 +77,11 @@ class Policy:
         return cls(model, fingerprint, seed=seed, fast=fast, samples=samples, device=device)
 
     def reset(self, seed: int | None = None) -> None:
-        """Start of an episode: reseed the sampling noise (same seed -> same actions)."""
+        """Start of an episode: reseed the sampling noise (same seed -> same actions).
+
+        Without a seed the last one is used again; give every episode its own
+        (`PolicyController.reset` does) so trials are independent.
+        """
         if seed is not None:
             self.seed = seed
         self.generator.manual_seed(self.seed)
