@@ -28,6 +28,8 @@ from dexfruit.rotations import POSE_DIM
 
 ACTION_GROUPS = {"position": slice(0, 3), "rotation": slice(3, 9), "gripper": slice(9, 10)}
 """Slices of the 10-D action for the split error metrics."""
+ROTATION_DIMS = tuple(range(ACTION_GROUPS["rotation"].start, ACTION_GROUPS["rotation"].stop))
+"""6-D rotation entries of pose and action: unit scale already, so never min/max scaled."""
 
 
 def group_norm(num_channels: int, **kwargs: object) -> nn.GroupNorm:
@@ -84,7 +86,9 @@ class Augmenter(nn.Module):
 
     Random 95% crop resized back and +-5 degree rotation as one affine warp (all images);
     colour jitter (brightness, contrast, saturation, hue) for the wrist image only. Works
-    in [0, 1] so a blanked (black) wrist image stays exactly black.
+    in [0, 1] so a blanked (black) wrist image stays exactly black. At evaluation
+    `centre` takes the same 95% crop from the middle (Diffusion Policy's centre crop), so
+    the network sees images at the scale it was trained on.
     """
 
     def __init__(self, config: PolicyConfig) -> None:
@@ -104,11 +108,23 @@ class Augmenter(nn.Module):
         tx, ty = (self._uniform(n, -shift, shift, x) for _ in range(2))
         cos, sin = torch.cos(angle) * self.crop, torch.sin(angle) * self.crop
         theta = torch.stack([cos, -sin, tx, sin, cos, ty], dim=1).view(n, 2, 3)
-        grid = F.affine_grid(theta, list(x.shape), align_corners=False)
-        x = F.grid_sample(x, grid, mode="bilinear", padding_mode="border", align_corners=False)
+        x = self._warp(x, theta)
         if colour:
             x = self._colour_jitter(x)
         return x * 2 - 1
+
+    def centre(self, images: torch.Tensor) -> torch.Tensor:
+        """The middle crop of the training crop's size, resized back (no randomness)."""
+        x = (images + 1) / 2
+        theta = torch.tensor(
+            [[self.crop, 0.0, 0.0], [0.0, self.crop, 0.0]], dtype=x.dtype, device=x.device
+        )
+        return self._warp(x, theta.expand(x.shape[0], 2, 3)) * 2 - 1
+
+    @staticmethod
+    def _warp(x: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
+        grid = F.affine_grid(theta, list(x.shape), align_corners=False)
+        return F.grid_sample(x, grid, mode="bilinear", padding_mode="border", align_corners=False)
 
     def _colour_jitter(self, x: torch.Tensor) -> torch.Tensor:
         brightness, contrast, saturation, hue = self.jitter
@@ -368,8 +384,8 @@ class DiffusionPolicy(nn.Module):
         self.gate = LearnedGate(config.tau) if config.gated == "learned" else None
         self.augment = Augmenter(config)
         self.unet = ConditionalUnet1D(config)
-        self.pose_normalizer = MinMaxNormalizer()
-        self.action_normalizer = MinMaxNormalizer()
+        self.pose_normalizer = MinMaxNormalizer(unscaled=ROTATION_DIMS)
+        self.action_normalizer = MinMaxNormalizer(unscaled=ROTATION_DIMS)
         self.scheduler = make_scheduler(config)
         self.cache_blank_features = False
         """Reuse the wrist features of a blank image across calls (set by `Policy` for
@@ -377,15 +393,18 @@ class DiffusionPolicy(nn.Module):
         self._blank_features: torch.Tensor | None = None
 
     # -- observation encoding ------------------------------------------------------------
-    def _augmenting(self) -> bool:
-        return self.training and self.config.augment
+    def _view(self, images: torch.Tensor, colour: bool) -> torch.Tensor:
+        """Images as the encoders see them: augmented in training, centre-cropped after."""
+        if not self.config.augment:
+            return images
+        if self.training:
+            return self.augment(images, colour=colour)
+        return self.augment.centre(images)
 
     def _wrist_features(self, wrist: torch.Tensor, fast: bool) -> torch.Tensor:
         """(B, T, 3, S, S) -> (B, T, D); fast: one batch, blank frames from a cache."""
         batch, steps = wrist.shape[:2]
-        images = wrist.flatten(0, 1)
-        if self._augmenting():
-            images = self.augment(images, colour=True)
+        images = self._view(wrist.flatten(0, 1), colour=True)
         if not fast:
             return torch.stack([self.wrist_encoder(im[None])[0] for im in images]).view(
                 batch, steps, -1
@@ -409,9 +428,7 @@ class DiffusionPolicy(nn.Module):
     def _tactile_features(self, tactile: torch.Tensor, fast: bool) -> torch.Tensor:
         """(B, T, 2, 1, S, S) -> (B, T * 2 * D), ordered by step then sensor."""
         batch = tactile.shape[0]
-        images = tactile.flatten(0, 2)
-        if self._augmenting():
-            images = self.augment(images, colour=False)
+        images = self._view(tactile.flatten(0, 2), colour=False)
         if not fast:
             return torch.cat([self.tactile_encoder(im[None]) for im in images]).view(batch, -1)
         return self.tactile_encoder(images).reshape(batch, -1)  # contiguous: see the wrist
