@@ -1,10 +1,15 @@
 """Min/max scaling of pose and action to [-1, 1], fitted on the training episodes.
 
 Lives inside the policy (as in Diffusion Policy) so a checkpoint carries its own scaling
-and callers pass and receive real units.
+and callers pass and receive real units. Dimensions already on a unit scale (the 6-D
+rotation) pass through unscaled, as Diffusion Policy's image tasks leave rotations: a
+rotation entry that spans 1e-4 over the data (tilt noise of a top-down tool) would
+otherwise be scaled by 1e4, turning numerical noise into full-scale inputs.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -18,12 +23,19 @@ to their fitted value (exactly) instead of being divided by (almost) zero."""
 
 
 class MinMaxNormalizer(nn.Module):
-    """Per-dimension affine map of [min, max] onto [-1, 1]; stats are buffers (saved)."""
+    """Per-dimension affine map of [min, max] onto [-1, 1]; stats are buffers (saved).
 
-    def __init__(self, dim: int = POSE_DIM) -> None:
+    ``unscaled`` dimensions are passed through as they are (still returned exactly at
+    their fitted value when constant).
+    """
+
+    def __init__(self, dim: int = POSE_DIM, unscaled: Sequence[int] = ()) -> None:
         super().__init__()
         self.register_buffer("minimum", -torch.ones(dim))
         self.register_buffer("maximum", torch.ones(dim))
+        mask = torch.zeros(dim, dtype=torch.bool)
+        mask[list(unscaled)] = True
+        self.register_buffer("unscaled", mask, persistent=False)  # set by the model, not data
 
     @torch.no_grad()
     def fit(self, values: np.ndarray | torch.Tensor) -> MinMaxNormalizer:
@@ -42,6 +54,8 @@ class MinMaxNormalizer(nn.Module):
         constant = span < CONSTANT_RANGE
         scale = torch.where(constant, torch.ones_like(span), 2.0 / span.clamp_min(CONSTANT_RANGE))
         centre = (self.maximum + self.minimum) / 2
+        scale = torch.where(self.unscaled, torch.ones_like(scale), scale)
+        centre = torch.where(self.unscaled, torch.zeros_like(centre), centre)
         return scale, centre
 
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
@@ -53,8 +67,13 @@ class MinMaxNormalizer(nn.Module):
         data never moved there, so anything a network predicts there is noise)."""
         scale, centre = self._scale_offset()
         constant = (self.maximum - self.minimum) < CONSTANT_RANGE
-        return torch.where(constant, centre, y / scale + centre)
+        fitted = (self.maximum + self.minimum) / 2
+        return torch.where(constant, fitted, y / scale + centre)
 
     def stats(self) -> dict[str, list[float]]:
         """JSON-able stats (written beside the weights for people to read)."""
-        return {"min": self.minimum.tolist(), "max": self.maximum.tolist()}
+        return {
+            "min": self.minimum.tolist(),
+            "max": self.maximum.tolist(),
+            "unscaled": self.unscaled.tolist(),
+        }
