@@ -240,6 +240,24 @@ def test_normalizer_round_trip_and_constant_dims() -> None:
     torch.testing.assert_close(clone.normalize(x), y)
 
 
+def test_normalizer_passes_unscaled_dims_through_and_never_blows_up_tilt_noise() -> None:
+    rng = np.random.default_rng(1)
+    data = rng.normal(size=(300, 10)).astype(np.float32)
+    data[:, 5] = 1e-4 * rng.normal(size=300)  # a rotation entry that is nearly constant
+    data[:, 8] = -1.0  # a constant rotation entry
+    norm = MinMaxNormalizer(unscaled=range(3, 9)).fit(data)
+    x = torch.from_numpy(data)
+    y = norm.normalize(x)
+    torch.testing.assert_close(y[:, 3:9], x[:, 3:9])  # rotation entries: as they are
+    assert y[:, 5].abs().max() < 1e-3  # tilt noise stays noise, not a full-scale input
+    scaled = MinMaxNormalizer().fit(data).normalize(x)
+    assert scaled[:, 5].abs().max() > 0.5  # what plain min/max scaling did to it
+    back = norm.unnormalize(y)
+    torch.testing.assert_close(back[:, :8], x[:, :8], atol=1e-5, rtol=1e-5)
+    assert torch.all(back[:, 8] == -1.0)  # constant: exactly its value
+    assert norm.stats()["unscaled"] == [False] * 3 + [True] * 6 + [False]
+
+
 # -- model --------------------------------------------------------------------------------
 
 
@@ -407,6 +425,20 @@ def test_blanked_wrist_stays_black_under_augmentation() -> None:
     model = DiffusionPolicy(tiny_config())
     images = -torch.ones(4, 3, SIZE, SIZE)
     assert torch.allclose(model.augment(images, colour=True), images, atol=1e-6)
+    assert torch.equal(model.augment.centre(images), images)  # exactly: the gate's cache
+
+
+def test_evaluation_sees_the_centre_of_the_training_crop(monkeypatch) -> None:
+    # Training zooms every image by 1/crop_ratio (random shift, rotation); evaluation must
+    # see the same scale: the training warp with no shift and no rotation.
+    model = DiffusionPolicy(tiny_config())
+    images = torch.rand(3, 3, SIZE, SIZE) * 2 - 1
+    centre = model.augment.centre(images)
+    assert not torch.allclose(centre, images, atol=1e-2)  # zoomed, not the raw image
+    monkeypatch.setattr(model.augment, "_uniform", lambda n, lo, hi, like: torch.zeros(n))
+    torch.testing.assert_close(model.augment(images, colour=False), centre)
+    model.eval()
+    torch.testing.assert_close(model._view(images, colour=True), centre)
 
 
 # -- training, checkpoints, resume, NaN ----------------------------------------------------

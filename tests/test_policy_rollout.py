@@ -98,6 +98,54 @@ def test_policy_rollouts_are_reproducible_and_latency_drops_actions(run_dir):
         run_rollouts(RolloutConfig(**{**config.__dict__, "latency_steps": 4}), progress=False)
 
 
+def test_every_episode_draws_its_own_sampling_noise(run_dir):
+    # The same observations in two episodes must not give the same chunk: reseeding every
+    # episode with one seed made a row of "independent" trials replay one noise sequence.
+    import numpy as np
+
+    from dexfruit.evaluation.policy_controller import PolicyController
+    from dexfruit.policy import Policy
+    from dexfruit.sim.env import PickPlaceEnv
+
+    env = PickPlaceEnv(fruit="tomato", size="small", image_size=32, tactile_size=32)
+    obs, info = env.reset(seed=0)
+    env.close()
+    controller = PolicyController(Policy.load(run_dir))
+
+    def first_action(episode_seed: int) -> np.ndarray:
+        controller.reset(obs, info, np.random.default_rng([episode_seed, 1]))
+        return controller.act(obs)
+
+    np.testing.assert_array_equal(first_action(0), first_action(0))
+    assert not np.allclose(first_action(0), first_action(1))
+
+
+def test_an_exported_policy_acts_like_its_checkpoint_and_keeps_the_model_card(run_dir, tmp_path):
+    import numpy as np
+
+    from dexfruit.policy import Policy
+    from dexfruit.sim.env import PickPlaceEnv
+
+    out = tmp_path / "models" / "tomato" / "touch"
+    assert main(["export-policy", str(run_dir), str(out)]) == 0
+    assert {f.name for f in out.iterdir()} == {
+        "ema.safetensors",
+        "config.json",
+        "normalizer.json",
+        "meta.json",
+    }
+    (out / "README.md").write_text("card")
+    assert main(["export-policy", str(run_dir), str(out)]) == 0  # re-export keeps the card
+    assert (out / "README.md").read_text() == "card"
+    env = PickPlaceEnv(fruit="tomato", size="small", image_size=32, tactile_size=32)
+    obs, _ = env.reset(seed=0)
+    env.close()
+    a, b = Policy.load(run_dir, seed=4), Policy.load(out, seed=4)
+    np.testing.assert_array_equal(a.predict([obs, obs]), b.predict([obs, obs]))
+    with pytest.raises(SystemExit, match="not a complete policy checkpoint"):
+        main(["export-policy", str(tmp_path), str(tmp_path / "x")])
+
+
 def test_a_checkpoint_of_another_variant_is_refused(run_dir):
     from dexfruit.policy import Policy
 
