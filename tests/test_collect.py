@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from dexfruit.cli import main
 from dexfruit.data import EpisodeStore, store_info, validate_store
-from dexfruit.sim.collect import SmoothNoise
+from dexfruit.sim.collect import JawPerturbation, SmoothNoise
 
 ARGS = ["--fruit", "tomato", "--size", "small", "--image-size", "32", "--tactile-size", "32"]
 
@@ -119,18 +119,55 @@ def test_dart_noise_has_its_std_and_fades_without_jumps_on_contact(std: float, s
 
 def test_dart_collect_records_expert_commands_from_states_off_the_path(tmp_path):
     plain, noisy = tmp_path / "plain.zarr", tmp_path / "noisy.zarr"
-    for out, extra in ((plain, []), (noisy, ["--action-noise", "0.004"])):
+    for out, extra in ((plain, []), (noisy, ["--action-noise", "0.002"])):
         common = ["--episodes", "1", "--seed", "5", "--out", str(out), "--no-progress"]
         assert main(["collect", *ARGS, *common, *extra]) == 0
     with EpisodeStore.open(plain) as a, EpisodeStore.open(noisy) as b:
-        assert b.attrs["collect"]["action_noise"] == 0.004
-        assert b.episode_info(0)["action_noise"] == 0.004
+        assert b.attrs["collect"]["action_noise"] == 0.002
+        assert b.episode_info(0)["action_noise"] == 0.002
         ep_a, ep_b = a.get_episode(0), b.get_episode(0)
-    # Free-space steps (no contact): the wrist is off the commanded path by the noise.
-    free_a = ep_a["contact_energy"].max(axis=1) < 200
-    free_b = ep_b["contact_energy"].max(axis=1) < 200
-    off = np.abs(ep_b["pose"][free_b, :3] - ep_b["action"][free_b, :3])
-    gap = np.abs(ep_a["pose"][free_a, :3] - ep_a["action"][free_a, :3])
-    assert np.median(off[:, [0, 2]]) > np.median(gap[:, [0, 2]]) + 0.001
-    # Never along the jaw axis (world y for the top-down grasp): that would tip the fruit.
-    assert np.median(off[:, 1]) < np.median(gap[:, 1]) + 0.0005
+    # Free-space steps (no contact, jaw open): the wrist is off the commanded path by the
+    # noise on every axis, along the jaw (world y here) too: sideways drift needs
+    # corrective labels as well.
+    def free(ep):
+        return (ep["contact_energy"].max(axis=1) < 200) & (ep["pose"][:, 9] < 0.1)
+
+    off = np.abs(ep_b["pose"][free(ep_b), :3] - ep_b["action"][free(ep_b), :3])
+    gap = np.abs(ep_a["pose"][free(ep_a), :3] - ep_a["action"][free(ep_a), :3])
+    assert np.all(np.median(off, axis=0) > np.median(gap, axis=0) + 0.0005)
+    # While the jaw closes on the fruit the push along the jaw has faded: a finger pushed
+    # sideways into the fruit would roll it off its cradle.
+    closing = (ep_b["contact_energy"].max(axis=1) < 200) & (ep_b["pose"][:, 9] > 0.3)
+    along = np.abs(ep_b["pose"][closing, 1] - ep_b["action"][closing, 1])
+    assert len(along) > 3 and np.median(along) < np.median(off[:, 1])
+
+
+def test_jaw_perturbation_stalls_and_wanders_in_free_air_only():
+    jaw = JawPerturbation(0.0, 1.0, 0.5, 0.1, np.random.default_rng(0))
+    assert jaw.step(0.3, touching=False) == 0.0  # stalls where the jaw was (open)
+    executed = [jaw.step(0.3 + 0.01 * k, touching=False) for k in range(40)]
+    assert len(set(executed)) < 40 and max(executed) > 0.3  # stalls, then catches up
+    assert jaw.step(0.55, touching=True) == 0.55  # touching: no stall
+    noisy = JawPerturbation(0.03, 0.0, 0.5, 0.1, np.random.default_rng(1))
+    offsets = np.array([noisy.step(0.5, touching=False) for _ in range(3000)]) - 0.5
+    assert 0.02 < offsets.std() < 0.04
+    last = offsets[-1]
+    faded = np.array([noisy.step(0.5, touching=True) for _ in range(60)]) - 0.5
+    assert np.all(np.abs(np.diff(np.r_[last, faded])) <= abs(last) * 0.2 + 1e-12)  # no jump
+    assert abs(faded[-1]) < 1e-4
+
+
+def test_dart_jaw_perturbation_is_recorded_and_kept_off_contact(tmp_path):
+    out = tmp_path / "jaw.zarr"
+    extra = ["--gripper-noise", "0.03", "--gripper-pauses", "0.2"]
+    common = ["--episodes", "1", "--seed", "5", "--out", str(out), "--no-progress"]
+    assert main(["collect", *ARGS, *common, *extra]) == 0
+    with EpisodeStore.open(out) as store:
+        assert store.attrs["collect"]["gripper_pause_rate"] == 0.2
+        assert store.episode_info(0)["gripper_noise"] == 0.03
+        ep = store.get_episode(0)
+    # The expert's label closes on from the measured jaw: while feeling (jaw between the
+    # fast close and contact) the command leads the measured closure by one small step.
+    feeling = (ep["action"][:, 9] > 0.26) & (ep["contact_energy"].max(axis=1) < 200)
+    lead = ep["action"][feeling, 9] - ep["pose"][feeling, 9]
+    assert len(lead) > 3 and np.all(lead > 0) and np.all(lead < 0.02)

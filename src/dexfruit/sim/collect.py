@@ -6,10 +6,16 @@ The demonstrator is the tactile grasp with a person's variability
 policy will see (wrist and tactile images, the measured pose) and what the expert
 commanded (the 10-D action), plus contact force, bruise fraction and success.
 
-With ``action_noise`` the wrist is pushed off the expert's path by smooth noise while
-the expert's own commands are recorded (DART, Laskey et al. 2017): the store then
-holds states a little off the demonstrated path labelled with the way back, which a
-cloned policy needs so that its small errors do not compound into a knocked-off fruit.
+With ``action_noise`` the wrist is pushed off the expert's path by smooth noise, on
+every axis (along the jaw only while the jaw is open), while the expert's own commands
+are recorded (DART, Laskey et al. 2017):
+the store then holds states a little off the demonstrated path labelled with the way
+back, which a cloned policy needs so that its small errors do not compound into a
+knocked-off fruit. ``gripper_noise`` and ``gripper_pause_rate`` do the same for the
+jaw before it touches: the executed closure wanders and now and then stalls in free
+air, and the label is the expert's, which closes on from where the jaw is. Without
+them no demo ever shows a jaw stopped short of the fruit, the state a policy's
+undershooting draw leaves it in.
 
 Episodes are written only when finished, through the store's crash-safe append, so
 a killed run keeps every finished episode; running the same command again resumes
@@ -55,8 +61,17 @@ class CollectConfig:
     action_noise: float = 0.0
     """Std (m) of the smooth noise added to the executed wrist position (DART), across the
     jaw axis only; the recorded action stays the expert's command. 0 = plain demos."""
+    start_spread: float = 0.0
+    """Half-width (m) of where each reset places the pedestal and fruit (`WorldConfig`);
+    0 = the paper's fixed place."""
     noise_time_constant: float = 0.5
     """Correlation time (s) of that noise: slow drifts like a policy's, not jitter."""
+    gripper_noise: float = 0.0
+    """Std (closure units, 1 = closed) of smooth noise on the executed jaw command while
+    no sensor feels contact; the recorded action stays the expert's. 0 = none."""
+    gripper_pause_rate: float = 0.0
+    """Chance per step, while no sensor feels contact, that the executed jaw command
+    stalls for 1-4 steps (a jaw left short of the fruit). 0 = never."""
 
 
 class SmoothNoise:
@@ -79,9 +94,50 @@ class SmoothNoise:
         return self.value
 
 
-def _record_episode(env: PickPlaceEnv, controller, seed: int, size: str, rng, noise: SmoothNoise):
+class JawPerturbation:
+    """Executed jaw command = expert's + smooth noise, with occasional stalls, in free air.
+
+    Touching (either sensor at contact), stalls end and the noise fades out smoothly (as
+    `SmoothNoise` does): a perturbed squeeze would bruise or drop the fruit and teach
+    nothing, and a jump at first contact would slam the jaw.
+    """
+
+    def __init__(self, std: float, pause_rate: float, time_constant: float, dt: float, rng) -> None:
+        self.noise = SmoothNoise(std, time_constant, dt, rng)
+        self.pause_rate, self.rng = pause_rate, rng
+        self.paused_for, self.executed = 0, 0.0
+
+    def step(self, command: float, touching: bool) -> float:
+        offset = float(self.noise.step(touching)[0])
+        if touching:
+            self.paused_for = 0
+        elif self.paused_for == 0 and self.pause_rate > 0 and self.rng.random() < self.pause_rate:
+            self.paused_for = int(self.rng.integers(1, 5))
+        if self.paused_for > 0:
+            self.paused_for -= 1
+        else:
+            self.executed = float(np.clip(command + offset, 0.0, 1.0))
+        return self.executed
+
+
+JAW_CLOSING = 0.1
+"""Measured closure above which the jaw is closing on (or holding) the fruit: DART's push
+along the jaw axis fades out from there, since a finger pushed sideways into the fruit
+rolls it off its cradle (small tomatoes: over half the demos failed with it on)."""
+
+
+def _record_episode(
+    env: PickPlaceEnv,
+    controller,
+    seed: int,
+    size: str,
+    rng,
+    noise: tuple[SmoothNoise, SmoothNoise],
+    jaw: JawPerturbation,
+):
     obs, info = env.reset(seed=seed, options={"size": size})
     controller.reset(obs, info, rng)
+    noise, noise_along_jaw = noise
     references = {k: obs[f"{k}_ref"] for k in ("tactile_left", "tactile_right")}
     steps: dict[str, list] = {
         k: [] for k in ("wrist_rgb", "tactile_left", "tactile_right", "pose", "action", *EXTRA_KEYS)
@@ -92,9 +148,12 @@ def _record_episode(env: PickPlaceEnv, controller, seed: int, size: str, rng, no
             steps[key].append(obs[key])
         steps["action"].append(action)
         executed = action.copy()
-        push = noise.step(touching=bool((info["tactile_energy"] >= TAU).any()))
-        jaw = obs_rotation(obs)[:, 1]  # never along the jaw axis: that pushes the fruit over
-        executed[:3] += push - push.dot(jaw) * jaw
+        touching = bool((info["tactile_energy"] >= TAU).any())
+        closing = bool(obs["pose"][9] > JAW_CLOSING)
+        axis = obs_rotation(obs)[:, 1]
+        across, along = noise.step(touching), noise_along_jaw.step(touching or closing)
+        executed[:3] += across - across.dot(axis) * axis + along.dot(axis) * axis
+        executed[9] = jaw.step(float(action[9]), touching)
         obs, _, terminated, truncated, info = env.step(executed)
         steps["contact_force"].append(info["contact_force"])
         steps["bruise_fraction"].append(info["bruise_fraction"])
@@ -112,6 +171,8 @@ def _record_episode(env: PickPlaceEnv, controller, seed: int, size: str, rng, no
         "dropped": bool(info["dropped"]),
         "steps": len(episode["pose"]),
         "action_noise": noise.std,
+        "gripper_noise": jaw.noise.std,
+        "gripper_pause_rate": jaw.pause_rate,
     }
     return episode, references, record
 
@@ -124,6 +185,7 @@ def collect(config: CollectConfig, out: str | Path, progress: bool = True) -> di
         max_steps=config.max_steps,
         image_size=config.image_size,
         tactile_size=config.tactile_size,
+        start_spread=config.start_spread,
     )
     spec = env.world.catalogue.fruit(config.fruit)
     sizes = config.sizes or tuple(spec.sizes)
@@ -133,14 +195,18 @@ def collect(config: CollectConfig, out: str | Path, progress: bool = True) -> di
     if out.exists():
         store = EpisodeStore.open(out, mode="a")
         attrs = store.attrs
-        if attrs.get("fruit") != config.fruit or store.schema["wrist_rgb"].shape[0] != (
-            config.image_size
+        spread = attrs.get("world", {}).get("start_spread", 0.0)
+        if (
+            attrs.get("fruit") != config.fruit
+            or store.schema["wrist_rgb"].shape[0] != config.image_size
+            or spread != config.start_spread
         ):
             store.close()
             raise ValueError(
                 f"{out} holds {attrs.get('fruit')} episodes at "
-                f"{store.schema['wrist_rgb'].shape[0]} px; choose another --out to collect "
-                f"{config.fruit} at {config.image_size} px"
+                f"{store.schema['wrist_rgb'].shape[0]} px with start spread {spread} m; choose "
+                f"another --out to collect {config.fruit} at {config.image_size} px with "
+                f"{config.start_spread} m"
             )
         seeds = store.episode_seed
         attempts_done = int(seeds.max() - config.seed + 1) if len(seeds) else 0
@@ -172,13 +238,23 @@ def collect(config: CollectConfig, out: str | Path, progress: bool = True) -> di
         seed = config.seed + attempts
         rng = np.random.default_rng([seed, 7])
         size = sizes[int(rng.integers(len(sizes)))]
-        noise = SmoothNoise(
-            config.action_noise,
+        noise = tuple(
+            SmoothNoise(
+                config.action_noise,
+                config.noise_time_constant,
+                1.0 / env.config.control_hz,
+                np.random.default_rng([seed, stream]),
+            )
+            for stream in (11, 17)  # across the jaw axis, along it
+        )
+        jaw = JawPerturbation(
+            config.gripper_noise,
+            config.gripper_pause_rate,
             config.noise_time_constant,
             1.0 / env.config.control_hz,
-            np.random.default_rng([seed, 11]),
+            np.random.default_rng([seed, 13]),
         )
-        episode, references, record = _record_episode(env, controller, seed, size, rng, noise)
+        episode, references, record = _record_episode(env, controller, seed, size, rng, noise, jaw)
         attempts += 1
         successes += record["success"]
         if record["success"] or config.keep_failed:

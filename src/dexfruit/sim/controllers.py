@@ -11,6 +11,11 @@ Section V-D). It misses or drops small fruit and over-squeezes large ones.
 
 Both read the observation (pose and tactile images) and, for where to reach,
 the fruit's grasp point from `info` (the operator's eyes); neither sees forces.
+
+Every phase change and every jaw command follows from what the observation shows
+(where the wrist and the jaw are, whether the sensors feel contact), never from a
+timer: a policy cloned from these demos sees everything the expert decided on, so the
+observation window determines the expert's next action.
 """
 
 from __future__ import annotations
@@ -57,12 +62,18 @@ class GraspConfig:
     hover: float = 0.06
     """Height above the grasp point to approach from and to lift to (m)."""
     close_speed: float = 0.008
-    """Jaw closing speed while feeling for contact (m/s of opening)."""
+    """Jaw closing speed while feeling for contact (m/s of opening): each command leads
+    the measured jaw by this speed times one control period."""
     safety_factor: float = 2.0
     """Hold force / the force that just balances the heaviest fruit of the kind."""
-    settle_steps: int = 4
-    """Control steps to let the squeeze settle before lifting."""
-    release_steps: int = 6
+    arrive_tolerance: float = 0.004
+    """The measured wrist is at a waypoint when this close (m) and still: then the jaw starts."""
+    still_tolerance: float = 0.001
+    """The measured wrist is still when it moved less than this (m) in a step."""
+    settle_tolerance: float = 0.002
+    """The squeeze has settled when the measured closure moved less than this in a step."""
+    open_closure: float = 0.05
+    """Measured closure below which the released jaw counts as open (then retreat)."""
     tau: float = TAU
 
 
@@ -71,20 +82,14 @@ class Variability:
     """Per-episode spread of a human demonstrator, so a policy must condition on the fruit.
 
     The paper's teleoperated demos vary start pose (the env randomises it) and fruit
-    (instance and size); a person also varies speed, aim and squeeze and never moves
-    in perfectly straight lines.
+    (instance and size); a person also varies their speed, which the observation window
+    shows (two measured poses). Spreads a policy could not see (aim error, where on the
+    goal the fruit goes, a random squeeze margin, path wobble) are left out: they made the
+    window ambiguous about the expert's action without teaching anything (docs/policy.md).
     """
 
     speed: tuple[float, float] = (0.08, 0.16)
     """Range of the wrist speed (m/s), drawn per episode."""
-    safety_factor: tuple[float, float] = (1.8, 2.4)
-    """Range of the squeeze's safety factor, drawn per episode."""
-    aim_error: float = 0.001
-    """Std of the error aiming at the grasp point (m), per axis."""
-    place_scatter: float = 0.015
-    """Half-width of where on the goal square the fruit is set down (m)."""
-    path_noise: float = 0.002
-    """Std of a smooth (first-order, 0.5 s) wobble of the wrist target while moving (m)."""
 
 
 def expected_mass(spec: FruitSpec, width: float) -> float:
@@ -140,31 +145,24 @@ class TactileGrasp:
         self.variability = variability
         self.catalogue, self.spec = catalogue, spec
         self.max_opening = catalogue.gripper.max_opening
+        # The jaw closes fast to a little outside the widest fruit it may meet, then feels.
+        self.fast_closure = self._closure_for_width(self.max_opening * 0.75)
 
     def reset(self, obs: dict, info: dict, rng: np.random.Generator | None = None) -> None:
-        """Start an episode; with `variability`, `rng` draws this episode's manner."""
+        """Start an episode; with `variability`, `rng` draws this episode's speed."""
         self.config = self.base_config
         self.phase = Phase.APPROACH
         self.grasp_point = np.asarray(info["grasp_point"], dtype=np.float64).copy()
         self.goal = np.array(GOAL_CENTER, dtype=np.float64)
-        self.path_std = 0.0
-        self.wobble = np.zeros(3)
         v = self.variability
         if v is not None:
             if rng is None:
                 raise ValueError("a controller with variability needs an rng in reset()")
-            self.config = replace(
-                self.config,
-                speed=rng.uniform(*v.speed),
-                safety_factor=rng.uniform(*v.safety_factor),
-            )
-            self.grasp_point += rng.normal(0.0, v.aim_error, 3)
-            self.goal += rng.uniform(-v.place_scatter, v.place_scatter, 2)
-            self.path_std = v.path_noise
-            self.rng = rng
+            self.config = replace(self.config, speed=rng.uniform(*v.speed))
         self.target = obs["pose"][:3].copy()
         self.closure = 0.0
-        self.counter = 0
+        self.last_closure = float(obs["pose"][9])
+        self.last_position = obs["pose"][:3].copy()
         self.lift_z = self.grasp_point[2] + self.config.hover
         # Set the fruit down with its lowest point 3 mm above the table.
         self.place_z = self.grasp_point[2] - float(info["fruit_bottom"]) + 0.003
@@ -190,21 +188,28 @@ class TactileGrasp:
     def _close_phase(self, obs: dict, dt: float) -> None:
         """Feel for contact on both fingers, then squeeze just enough for the width felt.
 
+        The command leads the *measured* jaw by one period at the feeling speed, so a jaw
+        that was held back (a pause, a slow actuator) is closed on from where it is, not
+        from where an internal ramp thinks it should be.
+
         When only one finger touches, the wrist follows that finger outwards while the jaw
         keeps closing, as an operator re-centres on a fruit: the touching finger stays put
         instead of pushing the fruit against its cradle.
         """
         left, right = self._touching(obs)
+        measured = float(obs["pose"][9])
         if left and right:
-            width = (1.0 - obs["pose"][9]) * self.max_opening
+            width = (1.0 - measured) * self.max_opening
             squeeze = hold_squeeze(self.catalogue, self.spec, self.config.safety_factor, width)
             self.hold_closure = self._closure_for_width(width - 2.0 * squeeze)
-            self.phase, self.counter = Phase.SQUEEZE, 0
-        elif self.closure >= 1.0:
+            self.phase = Phase.SQUEEZE
+            self._close_towards(self.hold_closure, dt)
+        elif measured >= 1.0 - 1e-3:
             self.hold_closure = 1.0
-            self.phase, self.counter = Phase.SQUEEZE, 0  # closed on nothing: a miss
+            self.phase = Phase.SQUEEZE  # closed on nothing: a miss
         else:
-            self._close_towards(1.0, dt)
+            lead = self.config.close_speed * dt / self.max_opening
+            self.closure = min(1.0, max(self.fast_closure, measured + lead))
             if left != right:
                 tool_y = obs_rotation(obs)[:, 1]  # the left finger sits on the tool's +y side
                 shift = 0.5 * self.config.close_speed * dt * (1.0 if left else -1.0)
@@ -215,29 +220,33 @@ class TactileGrasp:
         step = self.config.close_speed * dt / self.max_opening
         self.closure = float(np.clip(closure, self.closure - step, self.closure + step))
 
+    def _at(self, obs: dict, point: np.ndarray, moved: float) -> bool:
+        """Whether the measured wrist has come to rest at `point` (what the window shows)."""
+        near = np.linalg.norm(obs["pose"][:3] - point) <= self.config.arrive_tolerance
+        return bool(near and moved < self.config.still_tolerance)
+
     def act(self, obs: dict, dt: float = 0.1) -> np.ndarray:
         c, p = self.config, self.phase
+        measured = float(obs["pose"][9])
+        settled = abs(measured - self.last_closure) < c.settle_tolerance
+        moved = float(np.linalg.norm(obs["pose"][:3] - self.last_position))
+        self.last_closure, self.last_position = measured, obs["pose"][:3].copy()
         if p is Phase.APPROACH:
             if self._move(self.grasp_point + [0, 0, c.hover], dt):
                 self.phase = Phase.DESCEND
         elif p is Phase.DESCEND:
-            if self._move(self.grasp_point, dt):
-                self.counter += 1
-                if self.counter >= 2:
-                    self.phase = Phase.CLOSE
-                    # Close fast to a little outside the widest fruit the jaw may meet.
-                    self.closure = self._closure_for_width(self.max_opening * 0.75)
+            if self._move(self.grasp_point, dt) and self._at(obs, self.grasp_point, moved):
+                self.phase = Phase.CLOSE
+                self.closure = self.fast_closure
         elif p is Phase.CLOSE:
             if self.fixed_width is not None:
                 self.hold_closure = self._closure_for_width(self.fixed_width)
-                self.phase, self.counter = Phase.SQUEEZE, 0
+                self.phase = Phase.SQUEEZE
             else:
                 self._close_phase(obs, dt)
         elif p is Phase.SQUEEZE:
             self._close_towards(self.hold_closure, dt)
-            if self.closure == self.hold_closure:
-                self.counter += 1
-            if self.counter >= c.settle_steps:
+            if self.closure == self.hold_closure and settled:
                 self.phase = Phase.LIFT
         elif p is Phase.LIFT:
             if self._move(np.array([*self.grasp_point[:2], self.lift_z]), dt):
@@ -247,28 +256,14 @@ class TactileGrasp:
                 self.phase = Phase.PLACE
         elif p is Phase.PLACE:
             if self._move(np.array([*self.goal, self.place_z]), dt):
-                self.phase, self.counter = Phase.RELEASE, 0
+                self.phase = Phase.RELEASE
         elif p is Phase.RELEASE:
             self.closure = 0.0
-            self.counter += 1
-            if self.counter >= c.release_steps:
+            if measured < c.open_closure:
                 self.phase = Phase.RETREAT
         elif p is Phase.RETREAT and self._move(np.array([*self.goal, self.lift_z]), dt):
             self.phase = Phase.DONE
-        return np.concatenate([self.target + self._wobble(dt), self.rot6d, [self.closure]])
-
-    def _wobble(self, dt: float) -> np.ndarray:
-        """Smooth path noise while the wrist travels in free space; none near the cradle."""
-        if self.path_std == 0.0:
-            return np.zeros(3)
-        if self.phase not in (Phase.APPROACH, Phase.CARRY, Phase.RETREAT):
-            self.wobble = np.zeros(3)  # restart from zero: a jump would knock the fruit
-            return self.wobble
-        keep = np.exp(-dt / 0.5)
-        self.wobble = keep * self.wobble + np.sqrt(1 - keep**2) * self.rng.normal(
-            0.0, self.path_std, 3
-        )
-        return self.wobble
+        return np.concatenate([self.target, self.rot6d, [self.closure]])
 
 
 class FixedGrasp(TactileGrasp):
