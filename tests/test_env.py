@@ -99,3 +99,34 @@ def test_no_contact_energy_is_far_below_tau(env):
     assert np.all(info["tactile_energy"] < 0.2 * TAU)
     assert not info["held"] and not info["is_success"]
     assert info["bruise_fraction"] == 0.0
+
+
+def test_start_spread_moves_pedestal_and_fruit_within_the_start_square():
+    # The harder world: the fruit may stand anywhere near the start square's centre, so
+    # only vision tells where to reach; the expert still picks it from where it is.
+    from dexfruit.evaluation.rollout import RolloutConfig, run_rollouts
+
+    spread = PickPlaceEnv(
+        fruit="strawberry", size="medium", start_spread=0.03, image_size=32, tactile_size=32
+    )
+    points = np.array([spread.reset(seed=s)[1]["grasp_point"] for s in range(8)])
+    heights = [spread.reset(seed=s)[1]["fruit_bottom"] for s in range(8)]
+    spread.close()
+    assert (
+        np.abs(points[:, :2]).max() <= 0.03 + 0.003 and np.ptp(points[:, :2], axis=0).min() > 0.02
+    )
+    assert min(heights) > 0.02  # on the pedestal's cradle, not fallen onto the table
+    with pytest.raises(ValueError, match="start_spread"):
+        PickPlaceEnv(start_spread=0.2).reset(seed=0)
+    report = run_rollouts(
+        RolloutConfig(
+            controller="expert",
+            episodes=2,
+            seed=4,
+            start_spread=0.03,
+            image_size=32,
+            tactile_size=32,
+        ),
+        progress=False,
+    )
+    assert report["success_rate"] == 1.0

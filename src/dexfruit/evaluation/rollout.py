@@ -35,6 +35,8 @@ class RolloutConfig:
     image_size: int = 96
     tactile_size: int = 96
     max_steps: int = 200
+    start_spread: float = 0.0
+    """Half-width (m) of where each reset places the pedestal and fruit (`WorldConfig`)."""
     checkpoint: str | None = None
     """A trained policy's run directory or checkpoint; replaces `controller`."""
     latency_steps: int = 0
@@ -95,11 +97,11 @@ def run_rollouts(
         max_steps=config.max_steps,
         image_size=config.image_size,
         tactile_size=config.tactile_size,
+        start_spread=config.start_spread,
     )
     controller = make_controller(
         config, env.world.catalogue, env.world.catalogue.fruit(config.fruit)
     )
-    manner_rng = np.random.default_rng([config.seed, 1])  # the demonstrator's variability
     frames: list[np.ndarray] = []
     episodes = []
     steps, step_time = 0, 0.0
@@ -112,7 +114,9 @@ def run_rollouts(
     for ep in bar:
         obs, info = env.reset(seed=config.seed + ep if ep == 0 or not config.same_fruit else None)
         before = env.initial_probe if config.same_fruit else env.probe()
-        controller.reset(obs, info, manner_rng)
+        # Each episode's own stream (the expert's manner, a policy's sampling noise), so
+        # trials are independent and an episode's outcome does not depend on the others.
+        controller.reset(obs, info, np.random.default_rng([config.seed, ep, 1]))
         hold_forces = []
         while True:
             action = controller.act(obs, 1.0 / env.config.control_hz)

@@ -51,6 +51,7 @@ class SceneHandles:
     pairs: tuple[int, int]
     static_geoms: frozenset[int]
     table_geom: int
+    pedestal_body: int
 
 
 def series_stiffness(fruit_n_per_mm: float, gel_n_per_mm: float) -> float:
@@ -172,5 +173,6 @@ def build_scene(
         pairs=tuple(model.pair(f"{s}_fruit").id for s in SIDES),
         static_geoms=static,
         table_geom=geom("table"),
+        pedestal_body=model.body("pedestal").id,
     )
     return model, handles

@@ -48,6 +48,9 @@ TOP_DOWN = np.diag([1.0, -1.0, -1.0])
 #: lower z bound keeps the domes (12.5 mm) off the table.
 WORKSPACE_LOW = np.array([-0.25, -0.2, 0.014])
 WORKSPACE_HIGH = np.array([0.35, 0.2, 0.35])
+#: Largest `WorldConfig.start_spread` (m): the start square's half-width (50 mm) less the
+#: pedestal post's radius (14 mm) and a margin, so the pedestal stays on the square.
+START_SPREAD_MAX = 0.035
 
 
 @dataclass(frozen=True)
@@ -73,6 +76,11 @@ class WorldConfig:
     """Per-frame sensor noise on the DenseTact images."""
     catalogue_path: str | None = None
     """Fruit catalogue file; None = the bundled one."""
+    start_spread: float = 0.0
+    """Half-width (m) of the square, centred in the white start square, in which each reset
+    places the pedestal and its fruit (uniformly). 0 = always the centre, as in the paper
+    (which fixed the fruit's place so that touch alone could find it); e.g. 0.03 makes a
+    world where only vision tells where the fruit is."""
 
 
 @dataclass
@@ -126,6 +134,16 @@ class FruitWorld:
         mujoco.mj_resetData(m, d)
         yaw = rng.uniform(-np.pi, np.pi)
         d.qpos[h.fruit_qpos + 3 : h.fruit_qpos + 7] = [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
+        spread = self.config.start_spread
+        if not 0.0 <= spread <= START_SPREAD_MAX:
+            raise ValueError(
+                f"start_spread must be in [0, {START_SPREAD_MAX}] m (the pedestal stays on the "
+                f"start square), got {spread}"
+            )
+        # Drawn only when asked for, so the default world's random stream is unchanged.
+        offset = rng.uniform(-spread, spread, 2) if spread > 0 else np.zeros(2)
+        m.body_pos[h.pedestal_body, :2] = offset
+        d.qpos[h.fruit_qpos : h.fruit_qpos + 2] = m.qpos0[h.fruit_qpos : h.fruit_qpos + 2] + offset
         start = START_POSITION.copy()
         start_rot = TOP_DOWN
         if randomize_start:
