@@ -26,6 +26,7 @@ def _rollout(args: argparse.Namespace) -> int:
         image_size=args.image_size,
         tactile_size=args.tactile_size,
         max_steps=args.max_steps,
+        start_spread=args.start_spread,
         checkpoint=args.checkpoint,
         latency_steps=args.latency_steps,
         samples=args.samples,
@@ -137,6 +138,18 @@ def _train(args: argparse.Namespace) -> int:
     return run_from_args(args)
 
 
+def _export_policy(args: argparse.Namespace) -> int:
+    from dexfruit.policy.checkpoint import CheckpointError, export_policy
+
+    try:
+        out = export_policy(args.checkpoint, args.out)
+    except CheckpointError as err:
+        raise SystemExit(f"error: {err}") from err
+    size = sum(f.stat().st_size for f in out.iterdir() if f.is_file())
+    print(f"policy written to {out}/ ({size / 1e6:.1f} MB)")
+    return 0
+
+
 def _collect(args: argparse.Namespace) -> int:
     from dexfruit.sim.collect import CollectConfig, collect
 
@@ -149,6 +162,9 @@ def _collect(args: argparse.Namespace) -> int:
         tactile_size=args.tactile_size,
         keep_failed=args.keep_failed,
         action_noise=args.action_noise,
+        gripper_noise=args.gripper_noise,
+        gripper_pause_rate=args.gripper_pauses,
+        start_spread=args.start_spread,
     )
     summary = collect(config, args.out, progress=not args.no_progress)
     if args.json:
@@ -285,6 +301,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--image-size", type=int, default=96, help="wrist image side (px)")
     p.add_argument("--tactile-size", type=int, default=96, help="DenseTact image side (px)")
     p.add_argument("--max-steps", type=int, default=200, help="step limit per episode (10 Hz)")
+    p.add_argument(
+        "--start-spread",
+        type=float,
+        default=0.0,
+        metavar="METRES",
+        help="place the pedestal and fruit anywhere within this half-width of the start "
+        "square's centre at each reset (e.g. 0.03; at most 0.035): a world where only vision "
+        "tells where the fruit is (default: %(default)s, the paper's fixed place)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(
         "--episodes-detail", action="store_true", help="include per-episode records in the output"
@@ -335,10 +360,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_train)
 
     p = sub.add_parser(
+        "export-policy",
+        help="copy a trained policy's inference files (no optimiser state) to a folder",
+        description="Write the EMA weights, config, normaliser and data fingerprint of a "
+        "checkpoint (or a run's last one) to OUT, e.g. models/strawberry/dexfruit, so it can "
+        "ship and be loaded by `dexfruit rollout --checkpoint OUT` and Policy.load(OUT). "
+        "Other files in OUT (a model card) are kept; the copy is atomic.",
+    )
+    p.add_argument("checkpoint", help="a `dexfruit train` run directory or a checkpoint")
+    p.add_argument("out", help="destination folder")
+    p.set_defaults(func=_export_policy)
+
+    p = sub.add_parser(
         "collect",
         help="record expert demonstrations in the simulator into an episode store",
         description="Record demonstrations of the simulated expert (the tactile grasp with a "
-        "person's variability: start pose, fruit instance and size, speed, aim, squeeze) into "
+        "person's variability: start pose, fruit instance and size, speed) into "
         "a crash-safe zarr episode store. Only successful demos are kept unless "
         "--keep-failed. Re-running with the same --out resumes.",
     )
@@ -367,6 +404,32 @@ def build_parser() -> argparse.ArgumentParser:
         help="DART: push the executed wrist position off the expert's path by smooth noise "
         "of this std (e.g. 0.004) and record the expert's corrections; teaches a cloned "
         "policy to recover from its own drift (default: %(default)s, plain demos)",
+    )
+    p.add_argument(
+        "--gripper-noise",
+        type=float,
+        default=0.0,
+        metavar="CLOSURE",
+        help="DART for the jaw: smooth noise of this std (closure units, 1 = closed; e.g. "
+        "0.03) on the executed jaw command while nothing touches (default: %(default)s)",
+    )
+    p.add_argument(
+        "--gripper-pauses",
+        type=float,
+        default=0.0,
+        metavar="RATE",
+        help="chance per step (e.g. 0.1) that the executed jaw stalls for 1-4 steps while "
+        "nothing touches, so demos show a jaw left short of the fruit and the expert "
+        "closing on from there (default: %(default)s)",
+    )
+    p.add_argument(
+        "--start-spread",
+        type=float,
+        default=0.0,
+        metavar="METRES",
+        help="place the pedestal and fruit anywhere within this half-width of the start "
+        "square's centre at each reset (e.g. 0.03; at most 0.035): a world where only vision "
+        "tells where the fruit is (default: %(default)s, the paper's fixed place)",
     )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-progress", action="store_true")

@@ -9,6 +9,9 @@ Layout of one checkpoint directory::
 
 Every checkpoint is written to a temporary directory and renamed into place; ``last`` is a
 symlink swapped atomically with `os.replace`, so it always names a complete checkpoint.
+
+`export_policy` writes the inference part alone (EMA weights, config, normaliser, meta
+with the data fingerprint): what ships in ``models/<fruit>/<variant>/``.
 """
 
 from __future__ import annotations
@@ -78,9 +81,43 @@ def save_checkpoint(
 
 def read_meta(path: str | Path) -> dict[str, Any]:
     path = Path(path)
-    if not (path / "meta.json").is_file() or not (path / "model.safetensors").is_file():
+    weights = any((path / f"{w}.safetensors").is_file() for w in ("model", "ema"))
+    if not (path / "meta.json").is_file() or not weights:
         raise CheckpointError(f"{path} is not a complete policy checkpoint")
     return json.loads((path / "meta.json").read_text())
+
+
+INFERENCE_FILES = ("ema.safetensors", "config.json", "normalizer.json", "meta.json")
+"""What a policy needs to run: `export_policy` copies these and nothing else."""
+
+
+def export_policy(source: str | Path, out: str | Path, meta: dict[str, Any] | None = None) -> Path:
+    """Copy a checkpoint's inference files (EMA weights, no optimiser) to ``out`` atomically.
+
+    ``source`` may be a run directory (its last checkpoint). ``meta`` is merged into
+    ``meta.json`` (e.g. the source checkpoint's path). An existing ``out`` is replaced
+    only once the new copy is complete; other files in it (a model card) are kept.
+    """
+    source = resolve_checkpoint(source)
+    record = read_meta(source)
+    if not (source / "ema.safetensors").is_file():
+        raise CheckpointError(f"{source} has no EMA weights to export")
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    shutil.copytree(out, tmp) if out.is_dir() else tmp.mkdir()
+    for name in INFERENCE_FILES[:-1]:
+        shutil.copy2(source / name, tmp / name)
+    record = {**record, **(meta or {}), "exported_from": str(source)}
+    (tmp / "meta.json").write_text(json.dumps(record, indent=2) + "\n")
+    old = out.parent / f".{out.name}.old-{os.getpid()}"
+    if out.exists():
+        os.replace(out, old)
+    os.replace(tmp, out)
+    shutil.rmtree(old, ignore_errors=True)
+    return out
 
 
 def resolve_checkpoint(path: str | Path) -> Path:
