@@ -7,7 +7,7 @@ discover their inputs), at small image sizes to keep the suite quick.
 import numpy as np
 import pytest
 
-from dexfruit.evaluation.rollout import RolloutConfig, run_rollouts
+from dexfruit.evaluation.rollout import FAILURES, RolloutConfig, failure_kind, run_rollouts
 from dexfruit.rotations import matrix_to_rot6d
 from dexfruit.sim.catalogue import load_catalogue
 from dexfruit.sim.damage import DamageState
@@ -97,9 +97,29 @@ def test_fixed_width_grasp_drops_small_and_bruises_large_strawberries():
     large = rollout("scripted-fixed", "strawberry", "large")
     tactile_large = rollout("scripted", "strawberry", "large")
     assert small["success_rate"] == 0.0
+    # The jaw closes to an average width, short of touching a small fruit: it is never
+    # picked up (or slips out at lift-off and falls), and the report says so.
+    assert small["failures"]["missed grasp"] + small["failures"]["dropped in transit"] == 1
+    assert sum(tactile_large["failures"].values()) == 0
     assert large["bruise_pct"] > 0.05 and tactile_large["bruise_pct"] == 0.0
     assert large["hold_force_n"] > 3 * tactile_large["hold_force_n"]
     assert large["stiffness_pct"] < tactile_large["stiffness_pct"]
+
+
+@pytest.mark.parametrize(
+    "success,dropped,lifted,held,kind",
+    [
+        (True, False, True, False, None),
+        (False, True, False, False, "knocked off"),
+        (False, True, True, False, "dropped in transit"),
+        (False, False, False, True, "missed grasp"),
+        (False, False, True, True, "not released"),
+        (False, False, True, False, "not placed"),
+    ],
+)
+def test_failures_are_classified_by_where_the_task_went_wrong(success, dropped, lifted, held, kind):
+    assert failure_kind(success, dropped, lifted, held) == kind
+    assert kind is None or kind in FAILURES
 
 
 def test_damage_carries_over_and_accumulates_on_the_same_fruit():

@@ -64,6 +64,27 @@ def make_controller(config: RolloutConfig, catalogue, spec):
     return PolicyController(policy, config.latency_steps)
 
 
+FAILURES = ("missed grasp", "knocked off", "dropped in transit", "not released", "not placed")
+"""How an episode fails, from the simulator's end state (`failure_kind`)."""
+
+
+def failure_kind(success: bool, dropped: bool, lifted: bool, held: bool) -> str | None:
+    """None for a success, else which of `FAILURES`: where in the task it went wrong.
+
+    knocked off = fell onto the table before it was ever lifted clear of the cradle;
+    missed grasp = never lifted, still on its cradle; dropped in transit = fell after
+    lift-off; not released = still held when the episode ended; not placed = let go but
+    not resting on the goal (e.g. set down on its edge, or still rolling).
+    """
+    if success:
+        return None
+    if dropped:
+        return "dropped in transit" if lifted else "knocked off"
+    if not lifted:
+        return "missed grasp"
+    return "not released" if held else "not placed"
+
+
 def video_frame(obs: dict) -> np.ndarray:
     """Wrist view, both tactile images and their difference images, side by side."""
     size = obs["tactile_left"].shape[0]
@@ -137,6 +158,9 @@ def run_rollouts(
                 "success": info["is_success"],
                 "dropped": info["dropped"],
                 "lifted": info["lifted"],
+                "failure": failure_kind(
+                    info["is_success"], info["dropped"], info["lifted"], info["held"]
+                ),
                 "steps": env.steps,
                 "bruise_pct": 100.0 * info["bruise_fraction"],
                 "stiffness_pct": stiffness_pct(before, after),
@@ -155,6 +179,7 @@ def run_rollouts(
         "success_rate": float(np.mean([e["success"] for e in episodes])),
         "drop_rate": float(np.mean([e["dropped"] for e in episodes])),
         "miss_rate": float(np.mean([not e["lifted"] for e in episodes])),
+        "failures": {kind: sum(e["failure"] == kind for e in episodes) for kind in FAILURES},
         "bruise_pct": float(np.mean([e["bruise_pct"] for e in per_fruit])),
         "stiffness_pct": float(np.mean([e["stiffness_pct"] for e in per_fruit])),
         "hold_force_n": float(np.mean([e["hold_force_n"] for e in episodes])),
