@@ -67,9 +67,9 @@ def main() -> None:
         f"| fruit | size | controller | success ({args.episodes} fruit) | drops | misses "
         f"| hold force N | bruise % per fruit "
         f"| bruise % after {args.regrasps} regrasps | stiffness % after {args.regrasps} "
-        f"| regrasp success |"
+        f"| regrasp success | failures (fresh fruit) |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     tasks = [
         (kind, size, name, controller, checkpoint, args)
         for kind, spec in load_catalogue().fruits.items()
@@ -111,12 +111,14 @@ def table_row(
     same = {key: float("nan") for key in ("bruise_pct", "stiffness_pct", "success_rate")}
     if args.regrasps:
         same = run_rollouts(replace(base, episodes=args.regrasps, same_fruit=True), progress=False)
+    wins = round(fresh["success_rate"] * args.episodes)
+    failures = ", ".join(f"{n} {k}" for k, n in fresh["failures"].items() if n) or "-"
     return (
-        f"| {kind} | {size} | {name} | {fresh['success_rate']:.0%} "
+        f"| {kind} | {size} | {name} | {wins}/{args.episodes} ({fresh['success_rate']:.0%}) "
         f"| {fresh['drop_rate']:.0%} | {fresh['miss_rate']:.0%} "
         f"| {fresh['hold_force_n']:.2f} | {fresh['bruise_pct']:.2f} "
         f"| {same['bruise_pct']:.2f} | {same['stiffness_pct']:.1f} "
-        f"| {same['success_rate']:.0%} |"
+        f"| {same['success_rate']:.0%} | {failures} |"
     )
 
 

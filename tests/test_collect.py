@@ -126,6 +126,7 @@ def test_dart_collect_records_expert_commands_from_states_off_the_path(tmp_path)
         assert b.attrs["collect"]["action_noise"] == 0.002
         assert b.episode_info(0)["action_noise"] == 0.002
         ep_a, ep_b = a.get_episode(0), b.get_episode(0)
+
     # Free-space steps (no contact, jaw open): the wrist is off the commanded path by the
     # noise on every axis, along the jaw (world y here) too: sideways drift needs
     # corrective labels as well.

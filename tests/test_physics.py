@@ -7,7 +7,13 @@ discover their inputs), at small image sizes to keep the suite quick.
 import numpy as np
 import pytest
 
-from dexfruit.evaluation.rollout import FAILURES, RolloutConfig, failure_kind, run_rollouts
+from dexfruit.evaluation.rollout import (
+    FAILURES,
+    RolloutConfig,
+    failure_kind,
+    run_rollouts,
+    success_interval,
+)
 from dexfruit.rotations import matrix_to_rot6d
 from dexfruit.sim.catalogue import load_catalogue
 from dexfruit.sim.damage import DamageState
@@ -120,6 +126,15 @@ def test_fixed_width_grasp_drops_small_and_bruises_large_strawberries():
 def test_failures_are_classified_by_where_the_task_went_wrong(success, dropped, lifted, held, kind):
     assert failure_kind(success, dropped, lifted, held) == kind
     assert kind is None or kind in FAILURES
+
+
+def test_success_interval_brackets_the_rate_and_narrows_with_trials():
+    low, high = success_interval(21, 24)
+    assert low < 21 / 24 < high and 0.6 < low < 0.75 and high < 0.97
+    assert success_interval(24, 24)[1] == pytest.approx(1.0) and success_interval(24, 24)[0] < 1
+    assert success_interval(0, 24)[0] == pytest.approx(0.0)
+    wide, narrow = success_interval(9, 12), success_interval(90, 120)
+    assert narrow[1] - narrow[0] < wide[1] - wide[0]
 
 
 def test_damage_carries_over_and_accumulates_on_the_same_fruit():

@@ -16,6 +16,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import binomtest
 from tqdm import tqdm
 
 from dexfruit.sim.controllers import CONTROLLERS
@@ -66,6 +67,12 @@ def make_controller(config: RolloutConfig, catalogue, spec):
 
 FAILURES = ("missed grasp", "knocked off", "dropped in transit", "not released", "not placed")
 """How an episode fails, from the simulator's end state (`failure_kind`)."""
+
+
+def success_interval(successes: int, trials: int) -> list[float]:
+    """95 % Wilson score interval of a success rate (sound at 0/n and n/n, unlike +-2 sigma)."""
+    ci = binomtest(successes, trials).proportion_ci(confidence_level=0.95, method="wilson")
+    return [float(ci.low), float(ci.high)]
 
 
 def failure_kind(success: bool, dropped: bool, lifted: bool, held: bool) -> str | None:
@@ -177,6 +184,8 @@ def run_rollouts(
     return {
         "config": asdict(config),
         "success_rate": float(np.mean([e["success"] for e in episodes])),
+        "successes": int(sum(e["success"] for e in episodes)),
+        "success_ci95": success_interval(int(sum(e["success"] for e in episodes)), len(episodes)),
         "drop_rate": float(np.mean([e["dropped"] for e in episodes])),
         "miss_rate": float(np.mean([not e["lifted"] for e in episodes])),
         "failures": {kind: sum(e["failure"] == kind for e in episodes) for kind in FAILURES},
