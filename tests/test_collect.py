@@ -127,20 +127,18 @@ def test_dart_collect_records_expert_commands_from_states_off_the_path(tmp_path)
         assert b.episode_info(0)["action_noise"] == 0.002
         ep_a, ep_b = a.get_episode(0), b.get_episode(0)
 
-    # Free-space steps (no contact, jaw open): the wrist is off the commanded path by the
-    # noise on every axis, along the jaw (world y here) too: sideways drift needs
-    # corrective labels as well.
-    def free(ep):
-        return (ep["contact_energy"].max(axis=1) < 200) & (ep["pose"][:, 9] < 0.1)
-
-    off = np.abs(ep_b["pose"][free(ep_b), :3] - ep_b["action"][free(ep_b), :3])
-    gap = np.abs(ep_a["pose"][free(ep_a), :3] - ep_a["action"][free(ep_a), :3])
-    assert np.all(np.median(off, axis=0) > np.median(gap, axis=0) + 0.0005)
+    # The approach is planned open-loop, so both runs command the same path for their
+    # first steps; the noisy wrist is off the plain one on every axis, along the jaw
+    # (world y here) too: sideways drift needs corrective labels as well.
+    approach = slice(1, 12)
+    np.testing.assert_allclose(ep_a["action"][approach], ep_b["action"][approach], atol=1e-6)
+    drift = np.abs(ep_b["pose"][approach, :3] - ep_a["pose"][approach, :3])
+    assert np.all(np.median(drift, axis=0) > 0.0005)
     # While the jaw closes on the fruit the push along the jaw has faded: a finger pushed
     # sideways into the fruit would roll it off its cradle.
     closing = (ep_b["contact_energy"].max(axis=1) < 200) & (ep_b["pose"][:, 9] > 0.3)
     along = np.abs(ep_b["pose"][closing, 1] - ep_b["action"][closing, 1])
-    assert len(along) > 3 and np.median(along) < np.median(off[:, 1])
+    assert len(along) > 3 and np.median(along) < np.median(drift[:, 1])
 
 
 def test_jaw_perturbation_stalls_and_wanders_in_free_air_only():
