@@ -142,10 +142,14 @@ def test_dart_collect_records_expert_commands_from_states_off_the_path(tmp_path)
 
 
 def test_jaw_perturbation_stalls_and_wanders_in_free_air_only():
-    jaw = JawPerturbation(0.0, 1.0, 0.5, 0.1, np.random.default_rng(0))
-    assert jaw.step(0.3, touching=False) == 0.0  # stalls where the jaw was (open)
-    executed = [jaw.step(0.3 + 0.01 * k, touching=False) for k in range(40)]
-    assert len(set(executed)) < 40 and max(executed) > 0.3  # stalls, then catches up
+    always = JawPerturbation(0.0, 1.0, 0.5, 0.1, np.random.default_rng(0))
+    assert {always.step(0.3 + 0.01 * k, touching=False) for k in range(10)} == {0.0}
+    jaw = JawPerturbation(0.0, 0.3, 0.5, 0.1, np.random.default_rng(0))
+    executed = np.array([jaw.step(0.3 + 0.01 * k, touching=False) for k in range(40)])
+    commands = 0.3 + 0.01 * np.arange(40)
+    stalled = np.r_[False, np.diff(executed) == 0]
+    assert 0 < stalled.sum() < 30  # stalls now and then, where the jaw was
+    np.testing.assert_allclose(executed[~stalled], commands[~stalled])  # then catches up
     assert jaw.step(0.55, touching=True) == 0.55  # touching: no stall
     noisy = JawPerturbation(0.03, 0.0, 0.5, 0.1, np.random.default_rng(1))
     offsets = np.array([noisy.step(0.5, touching=False) for _ in range(3000)]) - 0.5
