@@ -117,7 +117,7 @@ def test_start_spread_moves_pedestal_and_fruit_within_the_start_square():
     )
     assert min(heights) > 0.02  # on the pedestal's cradle, not fallen onto the table
     with pytest.raises(ValueError, match="start_spread"):
-        PickPlaceEnv(start_spread=0.2).reset(seed=0)
+        PickPlaceEnv(start_spread=0.2)  # refused when the world is made, not at a reset
     report = run_rollouts(
         RolloutConfig(
             controller="expert",

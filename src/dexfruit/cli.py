@@ -231,6 +231,19 @@ def _data(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_start_spread(p: argparse.ArgumentParser) -> None:
+    """`--start-spread`, shared by `collect` and `rollout` (`WorldConfig.start_spread`)."""
+    p.add_argument(
+        "--start-spread",
+        type=float,
+        default=0.0,
+        metavar="METRES",
+        help="place the pedestal and fruit anywhere within this half-width of the start "
+        "square's centre at each reset (e.g. 0.03; at most 0.035): a world where only vision "
+        "tells where the fruit is (default: %(default)s, the paper's fixed place)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="dexfruit",
@@ -301,15 +314,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--image-size", type=int, default=96, help="wrist image side (px)")
     p.add_argument("--tactile-size", type=int, default=96, help="DenseTact image side (px)")
     p.add_argument("--max-steps", type=int, default=200, help="step limit per episode (10 Hz)")
-    p.add_argument(
-        "--start-spread",
-        type=float,
-        default=0.0,
-        metavar="METRES",
-        help="place the pedestal and fruit anywhere within this half-width of the start "
-        "square's centre at each reset (e.g. 0.03; at most 0.035): a world where only vision "
-        "tells where the fruit is (default: %(default)s, the paper's fixed place)",
-    )
+    _add_start_spread(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(
         "--episodes-detail", action="store_true", help="include per-episode records in the output"
@@ -422,15 +427,7 @@ def build_parser() -> argparse.ArgumentParser:
         "nothing touches, so demos show a jaw left short of the fruit and the expert "
         "closing on from there (default: %(default)s)",
     )
-    p.add_argument(
-        "--start-spread",
-        type=float,
-        default=0.0,
-        metavar="METRES",
-        help="place the pedestal and fruit anywhere within this half-width of the start "
-        "square's centre at each reset (e.g. 0.03; at most 0.035): a world where only vision "
-        "tells where the fruit is (default: %(default)s, the paper's fixed place)",
-    )
+    _add_start_spread(p)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_collect)

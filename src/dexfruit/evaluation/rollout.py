@@ -181,11 +181,12 @@ def run_rollouts(
     if video_path is not None and frames:
         write_video(video_path, frames, fps=env.config.control_hz)
     per_fruit = episodes[-1:] if config.same_fruit else episodes
+    successes = int(sum(e["success"] for e in episodes))
     return {
         "config": asdict(config),
         "success_rate": float(np.mean([e["success"] for e in episodes])),
-        "successes": int(sum(e["success"] for e in episodes)),
-        "success_ci95": success_interval(int(sum(e["success"] for e in episodes)), len(episodes)),
+        "successes": successes,
+        "success_ci95": success_interval(successes, len(episodes)),
         "drop_rate": float(np.mean([e["dropped"] for e in episodes])),
         "miss_rate": float(np.mean([not e["lifted"] for e in episodes])),
         "failures": {kind: sum(e["failure"] == kind for e in episodes) for kind in FAILURES},

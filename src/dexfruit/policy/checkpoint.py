@@ -91,12 +91,12 @@ INFERENCE_FILES = ("ema.safetensors", "config.json", "normalizer.json", "meta.js
 """What a policy needs to run: `export_policy` copies these and nothing else."""
 
 
-def export_policy(source: str | Path, out: str | Path, meta: dict[str, Any] | None = None) -> Path:
+def export_policy(source: str | Path, out: str | Path) -> Path:
     """Copy a checkpoint's inference files (EMA weights, no optimiser) to ``out`` atomically.
 
-    ``source`` may be a run directory (its last checkpoint). ``meta`` is merged into
-    ``meta.json`` (e.g. the source checkpoint's path). An existing ``out`` is replaced
-    only once the new copy is complete; other files in it (a model card) are kept.
+    ``source`` may be a run directory (its last checkpoint); ``meta.json`` records which
+    checkpoint it was. An existing ``out`` is replaced only once the new copy is complete;
+    other files in it (a model card) are kept.
     """
     source = resolve_checkpoint(source)
     record = read_meta(source)
@@ -107,10 +107,13 @@ def export_policy(source: str | Path, out: str | Path, meta: dict[str, Any] | No
     tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
     if tmp.exists():
         shutil.rmtree(tmp)
-    shutil.copytree(out, tmp) if out.is_dir() else tmp.mkdir()
+    if out.is_dir():
+        shutil.copytree(out, tmp)  # keeps the model card and anything else beside the files
+    else:
+        tmp.mkdir()
     for name in INFERENCE_FILES[:-1]:
         shutil.copy2(source / name, tmp / name)
-    record = {**record, **(meta or {}), "exported_from": str(source)}
+    record = {**record, "exported_from": str(source)}
     (tmp / "meta.json").write_text(json.dumps(record, indent=2) + "\n")
     old = out.parent / f".{out.name}.old-{os.getpid()}"
     if out.exists():

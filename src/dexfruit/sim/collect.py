@@ -59,8 +59,9 @@ class CollectConfig:
     max_attempts_factor: float = 2.0
     """Give up after this many attempts per requested episode."""
     action_noise: float = 0.0
-    """Std (m) of the smooth noise added to the executed wrist position (DART), across the
-    jaw axis only; the recorded action stays the expert's command. 0 = plain demos."""
+    """Std (m) of the smooth noise added to the executed wrist position (DART), on every
+    axis (along the jaw only while it is open); the recorded action stays the expert's
+    command. 0 = plain demos."""
     start_spread: float = 0.0
     """Half-width (m) of where each reset places the pedestal and fruit (`WorldConfig`);
     0 = the paper's fixed place."""
@@ -132,12 +133,13 @@ def _record_episode(
     seed: int,
     size: str,
     rng,
-    noise: tuple[SmoothNoise, SmoothNoise],
+    wrist_noise: tuple[SmoothNoise, SmoothNoise],
     jaw: JawPerturbation,
 ):
+    """One episode; ``wrist_noise`` = (push across the jaw axis, push along it)."""
     obs, info = env.reset(seed=seed, options={"size": size})
     controller.reset(obs, info, rng)
-    noise, noise_along_jaw = noise
+    across_noise, along_noise = wrist_noise
     references = {k: obs[f"{k}_ref"] for k in ("tactile_left", "tactile_right")}
     steps: dict[str, list] = {
         k: [] for k in ("wrist_rgb", "tactile_left", "tactile_right", "pose", "action", *EXTRA_KEYS)
@@ -151,7 +153,7 @@ def _record_episode(
         touching = bool((info["tactile_energy"] >= TAU).any())
         closing = bool(obs["pose"][9] > JAW_CLOSING)
         axis = obs_rotation(obs)[:, 1]
-        across, along = noise.step(touching), noise_along_jaw.step(touching or closing)
+        across, along = across_noise.step(touching), along_noise.step(touching or closing)
         executed[:3] += across - across.dot(axis) * axis + along.dot(axis) * axis
         executed[9] = jaw.step(float(action[9]), touching)
         obs, _, terminated, truncated, info = env.step(executed)
@@ -170,7 +172,7 @@ def _record_episode(
         "bruise_pct": 100.0 * info["bruise_fraction"],
         "dropped": bool(info["dropped"]),
         "steps": len(episode["pose"]),
-        "action_noise": noise.std,
+        "action_noise": across_noise.std,
         "gripper_noise": jaw.noise.std,
         "gripper_pause_rate": jaw.pause_rate,
     }
@@ -238,7 +240,7 @@ def collect(config: CollectConfig, out: str | Path, progress: bool = True) -> di
         seed = config.seed + attempts
         rng = np.random.default_rng([seed, 7])
         size = sizes[int(rng.integers(len(sizes)))]
-        noise = tuple(
+        wrist_noise = tuple(
             SmoothNoise(
                 config.action_noise,
                 config.noise_time_constant,
@@ -254,7 +256,9 @@ def collect(config: CollectConfig, out: str | Path, progress: bool = True) -> di
             1.0 / env.config.control_hz,
             np.random.default_rng([seed, 13]),
         )
-        episode, references, record = _record_episode(env, controller, seed, size, rng, noise, jaw)
+        episode, references, record = _record_episode(
+            env, controller, seed, size, rng, wrist_noise, jaw
+        )
         attempts += 1
         successes += record["success"]
         if record["success"] or config.keep_failed:

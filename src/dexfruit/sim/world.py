@@ -82,6 +82,13 @@ class WorldConfig:
     (which fixed the fruit's place so that touch alone could find it); e.g. 0.03 makes a
     world where only vision tells where the fruit is."""
 
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.start_spread <= START_SPREAD_MAX:
+            raise ValueError(
+                f"start_spread must be in [0, {START_SPREAD_MAX}] m (the pedestal stays on the "
+                f"start square), got {self.start_spread}"
+            )
+
 
 @dataclass
 class ContactReading:
@@ -135,11 +142,6 @@ class FruitWorld:
         yaw = rng.uniform(-np.pi, np.pi)
         d.qpos[h.fruit_qpos + 3 : h.fruit_qpos + 7] = [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
         spread = self.config.start_spread
-        if not 0.0 <= spread <= START_SPREAD_MAX:
-            raise ValueError(
-                f"start_spread must be in [0, {START_SPREAD_MAX}] m (the pedestal stays on the "
-                f"start square), got {spread}"
-            )
         # Drawn only when asked for, so the default world's random stream is unchanged.
         offset = rng.uniform(-spread, spread, 2) if spread > 0 else np.zeros(2)
         m.body_pos[h.pedestal_body, :2] = offset
