@@ -58,6 +58,11 @@ def test_collect_writes_successful_demos_with_their_metadata(tmp_path, capsys):
         # The action is the commanded target: the recorded pose follows it.
         assert np.abs(ep["action"][:, :3] - ep["pose"][:, :3]).max() < 0.05
         assert ep["is_success"][-1]
+        # The privileged fruit state (grasp point, bottom) for the reference policy: the
+        # fruit stands still on its cradle until grasped, then rides up with the jaw.
+        state = ep["fruit_state"]
+        assert state.shape == (len(ep["pose"]), 4)
+        assert np.ptp(state[:10], axis=0).max() < 1e-3 and state[:, 2].max() > state[0, 2] + 0.03
 
 
 def test_a_killed_collector_keeps_finished_episodes_and_resumes(tmp_path):

@@ -101,6 +101,16 @@ def test_no_contact_energy_is_far_below_tau(env):
     assert info["bruise_fraction"] == 0.0
 
 
+def test_privileged_state_is_the_grasp_point_and_fruit_bottom_only_when_asked(env):
+    obs, info = env.reset(seed=3)
+    assert "fruit_state" not in obs
+    seeing = PickPlaceEnv(privileged_state=True, image_size=32, tactile_size=32)
+    obs, info = seeing.reset(seed=3)
+    assert seeing.observation_space.contains(obs)
+    np.testing.assert_array_equal(obs["fruit_state"], [*info["grasp_point"], info["fruit_bottom"]])
+    seeing.close()
+
+
 def test_start_spread_moves_pedestal_and_fruit_within_the_start_square():
     # The harder world: the fruit may stand anywhere near the start square's centre, so
     # only vision tells where to reach; the expert still picks it from where it is.

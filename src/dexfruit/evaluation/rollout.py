@@ -126,6 +126,7 @@ def run_rollouts(
         image_size=config.image_size,
         tactile_size=config.tactile_size,
         start_spread=config.start_spread,
+        privileged_state=True,  # read only by the low-dimensional reference policy
     )
     controller = make_controller(
         config, env.world.catalogue, env.world.catalogue.fruit(config.fruit)

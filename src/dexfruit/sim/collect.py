@@ -32,11 +32,15 @@ import numpy as np
 from tqdm import tqdm
 
 from dexfruit.data.store import EpisodeStore, KeySpec, StoreConfig, store_info
+from dexfruit.privileged import FRUIT_STATE_DIM, FRUIT_STATE_KEY
 from dexfruit.sim.controllers import expert, obs_rotation
 from dexfruit.sim.env import PickPlaceEnv
 from dexfruit.tactile import TAU
 
+OBSERVED_KEYS = ("wrist_rgb", "tactile_left", "tactile_right", "pose", FRUIT_STATE_KEY)
+"""Observation keys recorded at every step (the fruit state only for the reference policy)."""
 EXTRA_KEYS = {
+    FRUIT_STATE_KEY: KeySpec("float32", (FRUIT_STATE_DIM,)),
     "contact_force": KeySpec("float32", (2,)),
     "bruise_fraction": KeySpec("float32", ()),
     "is_success": KeySpec("bool", ()),
@@ -141,12 +145,10 @@ def _record_episode(
     controller.reset(obs, info, rng)
     across_noise, along_noise = wrist_noise
     references = {k: obs[f"{k}_ref"] for k in ("tactile_left", "tactile_right")}
-    steps: dict[str, list] = {
-        k: [] for k in ("wrist_rgb", "tactile_left", "tactile_right", "pose", "action", *EXTRA_KEYS)
-    }
+    steps: dict[str, list] = {k: [] for k in ("action", *OBSERVED_KEYS, *EXTRA_KEYS)}
     while True:
         action = controller.act(obs, 1.0 / env.config.control_hz)
-        for key in ("wrist_rgb", "tactile_left", "tactile_right", "pose"):
+        for key in OBSERVED_KEYS:
             steps[key].append(obs[key])
         steps["action"].append(action)
         executed = action.copy()
@@ -163,7 +165,7 @@ def _record_episode(
         if terminated or truncated:
             break
     episode = {k: np.asarray(v) for k, v in steps.items()}
-    for key in ("pose", "action", "contact_force", "bruise_fraction"):
+    for key in ("pose", "action", FRUIT_STATE_KEY, "contact_force", "bruise_fraction"):
         episode[key] = episode[key].astype(np.float32)
     record = {
         "success": bool(info["is_success"]),
@@ -188,6 +190,7 @@ def collect(config: CollectConfig, out: str | Path, progress: bool = True) -> di
         image_size=config.image_size,
         tactile_size=config.tactile_size,
         start_spread=config.start_spread,
+        privileged_state=True,
     )
     spec = env.world.catalogue.fruit(config.fruit)
     sizes = config.sizes or tuple(spec.sizes)

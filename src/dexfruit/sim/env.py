@@ -11,7 +11,9 @@ The wrist then follows the target at most `max_linear_speed` / `max_angular_spee
 
 Observation: `wrist_rgb`, `tactile_left`, `tactile_right` (H, W, 3 uint8), the
 sensors' reference frames `tactile_left_ref`, `tactile_right_ref` (first frame
-after reset, as the paper's code takes them), and `pose` (10-D, measured).
+after reset, as the paper's code takes them), and `pose` (10-D, measured). With
+`privileged_state` also `fruit_state` (`dexfruit.data.store.FRUIT_STATE_KEY`: grasp point
+and fruit bottom, which no real sensor gives), for the low-dimensional reference policy.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from dexfruit.privileged import FRUIT_STATE_DIM, FRUIT_STATE_KEY
 from dexfruit.rotations import POSE_DIM, rot6d_to_matrix
 from dexfruit.sim.catalogue import FRUIT_KINDS
 from dexfruit.sim.probe import ProbeResult, measure_stiffness
@@ -45,6 +48,7 @@ class PickPlaceEnv(gym.Env):
         randomize_start: bool = True,
         max_steps: int = 200,
         render_mode: str | None = "rgb_array",
+        privileged_state: bool = False,
         config: WorldConfig | None = None,
         **config_overrides: Any,
     ):
@@ -58,11 +62,18 @@ class PickPlaceEnv(gym.Env):
         self.randomize_start = randomize_start
         self.max_steps = max_steps
         self.render_mode = render_mode
+        self.privileged_state = privileged_state
         img = (self.config.image_size, self.config.image_size, 3)
         tac = (self.config.tactile_size, self.config.tactile_size, 3)
         image = lambda shape: gym.spaces.Box(0, 255, shape, np.uint8)  # noqa: E731
+        spaces: dict[str, gym.Space] = (
+            {FRUIT_STATE_KEY: gym.spaces.Box(-np.inf, np.inf, (FRUIT_STATE_DIM,), np.float64)}
+            if privileged_state
+            else {}
+        )
         self.observation_space = gym.spaces.Dict(
-            {
+            spaces
+            | {
                 "wrist_rgb": image(img),
                 "tactile_left": image(tac),
                 "tactile_right": image(tac),
@@ -122,7 +133,7 @@ class PickPlaceEnv(gym.Env):
     def _observation(self) -> dict[str, np.ndarray]:
         left, right = self.world.tactile_frames()
         ref_left, ref_right = self.world.references
-        return {
+        obs = {
             "wrist_rgb": self.world.render("wrist").copy(),
             "tactile_left": left,
             "tactile_right": right,
@@ -130,6 +141,9 @@ class PickPlaceEnv(gym.Env):
             "tactile_right_ref": ref_right.copy(),
             "pose": self.world.pose(),
         }
+        if self.privileged_state:
+            obs[FRUIT_STATE_KEY] = np.r_[self.world.grasp_point(), self.world.fruit_bottom()]
+        return obs
 
     def _info(self, obs: dict[str, np.ndarray]) -> dict[str, Any]:
         w = self.world
