@@ -15,7 +15,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from dexfruit.data import EpisodeStore, StoreConfig
+from dexfruit.data import EpisodeStore, KeySpec, StoreConfig
 from dexfruit.data.sampler import window_steps
 from dexfruit.policy.checkpoint import CheckpointError, load_model
 from dexfruit.policy.config import PolicyConfig, cpu_config, paper_config
@@ -25,6 +25,7 @@ from dexfruit.policy.model import MKL_PACKED_GEMM, DiffusionPolicy, conv1d
 from dexfruit.policy.normalizer import MinMaxNormalizer
 from dexfruit.policy.preprocess import collate, preprocess_frames
 from dexfruit.policy.train import EMA, TrainingDiverged, train
+from dexfruit.privileged import FRUIT_STATE_KEY
 from dexfruit.tactile import TAU, tactile_energy
 
 SIZE = 32
@@ -81,7 +82,9 @@ def _episode(index: int) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     pose[:, 7] = 1.0
     pose[:, 9] = (t >= CONTACT_FROM).astype(np.float32)
     action = np.concatenate([pose[1:], pose[-1:]])
+    fruit_state = np.tile(np.float32([0.05 * index, 0.0, 0.03, 0.01]), (STEPS, 1))
     episode = {
+        FRUIT_STATE_KEY: fruit_state,
         "wrist_rgb": wrist,
         "tactile_left": tactile,
         "tactile_right": tactile.copy(),
@@ -94,7 +97,10 @@ def _episode(index: int) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
 @pytest.fixture(scope="module")
 def store_path(tmp_path_factory: pytest.TempPathFactory) -> str:
     path = tmp_path_factory.mktemp("policy") / "tiny.zarr"
-    store = EpisodeStore.create(path, StoreConfig(image_size=SIZE, tactile_size=SIZE))
+    extra = {FRUIT_STATE_KEY: KeySpec("float32", (4,))}
+    store = EpisodeStore.create(
+        path, StoreConfig(image_size=SIZE, tactile_size=SIZE, extra_keys=extra)
+    )
     for i in range(EPISODES):
         episode, refs = _episode(i)
         store.append_episode(episode, refs, {"success": True, "seed": i})
@@ -111,6 +117,7 @@ def _obs_history(episode: dict[str, np.ndarray], refs: dict, steps: list[int]) -
             "tactile_left_ref": refs["tactile_left"],
             "tactile_right_ref": refs["tactile_right"],
             "pose": episode["pose"][s].astype(np.float64),
+            FRUIT_STATE_KEY: episode[FRUIT_STATE_KEY][s].astype(np.float64),
         }
         for s in steps
     ]
@@ -140,8 +147,9 @@ def test_global_condition_is_3092_at_paper_settings() -> None:
 # -- preprocessing and gating -------------------------------------------------------------
 
 
-def test_dataset_and_predict_paths_give_identical_tensors(store_path: str) -> None:
-    config = tiny_config(variant="dexfruit")
+@pytest.mark.parametrize("variant", ["dexfruit", "state"])
+def test_dataset_and_predict_paths_give_identical_tensors(store_path: str, variant: str) -> None:
+    config = tiny_config(variant=variant)
     dataset = PolicyDataset(store_path, config, "train")
     store = EpisodeStore.open(store_path)
     for idx in (0, 5, len(dataset) - 1):
@@ -153,12 +161,15 @@ def test_dataset_and_predict_paths_give_identical_tensors(store_path: str) -> No
         steps = [int(s) - start for s in window_steps(row, config.n_obs_steps)]
         policy = Policy(DiffusionPolicy(config))
         batch = policy.batch(_obs_history(ep, _episode(episode)[1], steps))
-        for key in ("wrist", "tactile", "pose", "energy", "contact"):
+        keys = {"dexfruit": {"wrist", "tactile"}, "state": {"state"}}[variant]
+        assert set(item) == keys | {"pose", "energy", "contact", "action"}
+        for key in keys | {"pose", "energy", "contact"}:
             assert torch.equal(batch[key][0], item[key]), key
 
 
 @pytest.mark.parametrize(
-    ("variant", "gate"), [("dexfruit", "image"), ("dexfruit", "features"), ("vision", "image")]
+    ("variant", "gate"),
+    [("dexfruit", "image"), ("dexfruit", "features"), ("vision", "image"), ("state", "image")],
 )
 def test_cached_frames_give_the_same_windows_as_reading_the_store(
     store_path: str, variant: str, gate: str
@@ -261,12 +272,23 @@ def test_normalizer_passes_unscaled_dims_through_and_never_blows_up_tilt_noise()
 # -- model --------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("variant", ["vision", "touch", "vision_touch", "dexfruit"])
-def test_every_variant_overfits_the_tiny_store(store_path: str, variant: str) -> None:
+@pytest.mark.parametrize(
+    ("variant", "relative"),
+    [("vision", ()), ("touch", ()), ("vision_touch", ()), ("dexfruit", ()), ("state", ())]
+    + [("dexfruit", (0, 1, 2, 9))],
+)
+def test_every_variant_overfits_the_tiny_store(
+    store_path: str, variant: str, relative: tuple[int, ...]
+) -> None:
     # A one-level U-Net learns in a few hundred steps; the loss is measured on fixed draws
     # of noise and timesteps (16 per window) before and after training.
     config = tiny_config(
-        variant=variant, augment=False, input_perturbation=0.0, down_dims=(64,), step_embed_dim=32
+        variant=variant,
+        augment=False,
+        input_perturbation=0.0,
+        down_dims=(64,),
+        step_embed_dim=32,
+        relative_dims=relative,
     )
     dataset = PolicyDataset(store_path, config, "train")
     batch = collate([dataset[i] for i in range(0, len(dataset), len(dataset) // 4)][:4])
@@ -274,7 +296,9 @@ def test_every_variant_overfits_the_tiny_store(store_path: str, variant: str) ->
     torch.manual_seed(0)
     model = DiffusionPolicy(config)
     model.pose_normalizer.fit(batch["pose"].flatten(0, 1))
-    model.action_normalizer.fit(batch["action"].flatten(0, 1))
+    model.action_normalizer.fit(model.to_relative(batch["action"], batch["pose"]))
+    if variant == "state":
+        model.state_normalizer.fit(batch["state"].flatten(0, 1))
 
     def probe_loss() -> float:
         torch.manual_seed(123)
@@ -460,6 +484,56 @@ def test_ema_moves_each_weight_by_the_scheduled_decay() -> None:
     for old, new, current in zip(before, ema.model.parameters(), model.parameters(), strict=True):
         torch.testing.assert_close(new, decay * old + (1 - decay) * current)
     assert ema.step == 41
+
+
+def test_the_state_reference_trains_saves_its_normaliser_and_needs_the_fruit_state(
+    store_path: str, tmp_path
+) -> None:
+    last = train(tiny_config(variant="state", epochs=1), store_path, tmp_path, progress=False)
+    stats = json.loads((last / "normalizer.json").read_text())["state"]
+    # Fitted on the training episodes' fruit states as seen from the tool: the fruit stands
+    # still while the tool moves, so its x offset is 0.05 * episode - x_tool = -0.01 * step.
+    assert stats["min"][0] == pytest.approx(-0.01 * (STEPS - 1), abs=1e-6)
+    assert stats["max"][0] == pytest.approx(0.0, abs=1e-6)
+    policy = Policy.load(last, variant="state")
+    episode, refs = _episode(2)
+    history = _obs_history(episode, refs, [4, 5])
+    assert policy.predict(history).shape == (4, 10)
+    blind = [{k: v for k, v in o.items() if k != FRUIT_STATE_KEY} for o in history]
+    with pytest.raises(CheckpointError, match="fruit_state: missing"):
+        policy.predict(blind)
+
+
+def test_relative_actions_round_trip_and_their_normaliser_covers_every_window(
+    store_path: str,
+) -> None:
+    from dexfruit.policy.dataset import training_lowdim
+
+    config = tiny_config(relative_dims=(9, 0, 1, 2, 9))
+    assert config.relative_dims == (0, 1, 2, 9)
+    with pytest.raises(ValueError, match="relative_dims"):
+        tiny_config(relative_dims=(10,))
+    model = DiffusionPolicy(config)
+    dataset = PolicyDataset(store_path, config, "train")
+    batch = collate([dataset[i] for i in range(len(dataset))])
+    relative = model.to_relative(batch["action"], batch["pose"])
+    torch.testing.assert_close(model.to_absolute(relative, batch["pose"]), batch["action"])
+    # Relative to the latest observed pose: x moves 0.01 per step and the action is the next
+    # pose, so at the latest observed step it is +0.01 (0 only where the last step repeats).
+    step_x = relative[:, 1, 0].numpy()
+    assert np.isclose(step_x, 0.01, atol=1e-6).mean() > 0.8
+    assert np.isclose(step_x, 0.01, atol=1e-6).sum() + np.isclose(step_x, 0.0).sum() == len(step_x)
+    # Every window's target lies within its chunk step's fitted range, and the range grows
+    # with the step: one step ahead spans one step of motion, the last spans the horizon.
+    fitted = torch.from_numpy(training_lowdim(store_path, config)["action"])
+    assert fitted.shape[1:] == (config.horizon, 10)
+    low, high = fitted.min(dim=0).values, fitted.max(dim=0).values
+    assert bool(((relative >= low - 1e-6) & (relative <= high + 1e-6)).all())
+    assert high[1, 0] - low[1, 0] < high[-1, 0] - low[-1, 0]
+    model.action_normalizer.fit(fitted)
+    normalized = model.action_normalizer.normalize(relative)
+    assert normalized.abs().max() <= 1 + 1e-5
+    torch.testing.assert_close(model.action_normalizer.unnormalize(normalized), relative)
 
 
 def test_train_checkpoint_resume_and_load(store_path: str, tmp_path) -> None:

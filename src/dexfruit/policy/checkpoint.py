@@ -63,6 +63,7 @@ def save_checkpoint(
     normalizer = {
         "pose": model.pose_normalizer.stats(),
         "action": model.action_normalizer.stats(),
+        **({"state": model.state_normalizer.stats()} if model.state_normalizer is not None else {}),
     }
     (tmp / "normalizer.json").write_text(json.dumps(normalizer, indent=2) + "\n")
     record = {"variant": model.config.variant, "fingerprint": fingerprint, **(meta or {})}

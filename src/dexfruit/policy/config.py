@@ -14,12 +14,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from dexfruit.privileged import FRUIT_STATE_DIM
 from dexfruit.rotations import POSE_DIM
 from dexfruit.tactile import GAIN, TAU
 
-Variant = Literal["vision", "touch", "vision_touch", "dexfruit"]
+Variant = Literal["vision", "touch", "vision_touch", "dexfruit", "state"]
 Gate = Literal["image", "features", "learned"]
-VARIANTS: tuple[str, ...] = ("vision", "touch", "vision_touch", "dexfruit")
+VARIANTS: tuple[str, ...] = ("vision", "touch", "vision_touch", "dexfruit", "state")
+"""The paper's four rows, then `state`: the low-dimensional reference on privileged
+simulator state (fruit grasp point and bottom, contact energies, pose), which runs only in
+the simulator and tells perception's share of a failure from the actions' and the loop's."""
 GATES: tuple[str, ...] = ("image", "features", "learned")
 N_TACTILE = 2
 """Sensors per gripper (left, right); one shared encoder sees both."""
@@ -31,7 +35,7 @@ class PolicyConfig:
 
     variant: Variant = "dexfruit"
     """Which observations condition the policy: wrist only, tactile only, both, or both
-    with the vision switch (the paper's method)."""
+    with the vision switch (the paper's method); or privileged state (`state`)."""
     gate: Gate = "image"
     """dexfruit only. "image": wrist image blanked before normalisation at steps in contact
     (the paper); "features": wrist features zeroed instead; "learned": a small network on
@@ -45,6 +49,12 @@ class PolicyConfig:
     n_obs_steps: int = 2
     horizon: int = 16
     n_action_steps: int = 8
+    relative_dims: tuple[int, ...] = ()
+    """Action dimensions the network predicts relative to the latest measured pose of the
+    observation window (UMI's relative trajectory), e.g. (0, 1, 2, 9) for the wrist position
+    and the jaw: a hold then reads "stay where the jaw is" instead of an absolute closure
+    that must match the fruit's width to 0.01. Empty: all absolute (the paper, Diffusion
+    Policy). The policy still outputs absolute actions."""
     tactile_gain: float = GAIN
     """Gain on the grey-level difference image (dexfruit.tactile)."""
     tau: float = TAU
@@ -124,17 +134,25 @@ class PolicyConfig:
         if self.image_size % 32:
             raise ValueError("image_size must be a multiple of 32 (stride-32 feature map)")
         self.down_dims = tuple(int(d) for d in self.down_dims)
+        self.relative_dims = tuple(sorted({int(d) for d in self.relative_dims}))
+        if any(not 0 <= d < POSE_DIM for d in self.relative_dims):
+            raise ValueError(f"relative_dims must lie in [0, {POSE_DIM}), got {self.relative_dims}")
         self.betas = (float(self.betas[0]), float(self.betas[1]))
         self.color_jitter = tuple(float(v) for v in self.color_jitter)  # type: ignore[assignment]
 
     # -- derived --------------------------------------------------------------------------
     @property
     def uses_wrist(self) -> bool:
-        return self.variant != "touch"
+        return self.variant not in ("touch", "state")
 
     @property
     def uses_tactile(self) -> bool:
-        return self.variant != "vision"
+        """Whether tactile *images* condition the policy (`state` reads their energies)."""
+        return self.variant not in ("vision", "state")
+
+    @property
+    def uses_state(self) -> bool:
+        return self.variant == "state"
 
     @property
     def gated(self) -> str | None:
@@ -143,8 +161,11 @@ class PolicyConfig:
 
     @property
     def global_cond_dim(self) -> int:
-        """Wrist feats per obs step + pose per obs step + tactile feats per sensor and step."""
+        """Wrist feats per obs step + pose per obs step + tactile feats per sensor and step
+        (`state`: pose, fruit state and log contact energy per step)."""
         dim = self.n_obs_steps * POSE_DIM
+        if self.uses_state:
+            dim += self.n_obs_steps * (FRUIT_STATE_DIM + N_TACTILE)
         if self.uses_wrist:
             dim += self.n_obs_steps * self.feature_dim
         if self.uses_tactile:
@@ -226,6 +247,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, help="override the seed (default 42)")
     parser.add_argument("--lr", type=float, help="override the peak learning rate (3e-4)")
     parser.add_argument("--warmup-steps", type=int, help="override the profile's warm-up steps")
+    parser.add_argument(
+        "--relative-dims",
+        type=int,
+        nargs="*",
+        metavar="DIM",
+        help="action dimensions predicted relative to the latest measured pose, e.g. 0 1 2 9 "
+        "(wrist xyz and jaw); default: the profile's",
+    )
     parser.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/last")
     parser.add_argument(
         "--init-from",

@@ -15,9 +15,10 @@ from tqdm import tqdm
 from dexfruit.data import EpisodeStore
 from dexfruit.data.sampler import SequenceSampler, train_val_split, window_steps
 from dexfruit.policy.config import PolicyConfig
-from dexfruit.policy.preprocess import needed_keys, preprocess_frames
+from dexfruit.policy.preprocess import needed_keys, preprocess_frames, tool_relative_state
+from dexfruit.privileged import FRUIT_STATE_KEY
 
-PER_STEP_KEYS = ("wrist_rgb", "tactile_left", "tactile_right", "pose")
+PER_STEP_KEYS = ("wrist_rgb", "tactile_left", "tactile_right", "pose", FRUIT_STATE_KEY)
 
 
 class PolicyDataset(Dataset):
@@ -110,12 +111,34 @@ class PolicyDataset(Dataset):
 
 
 def training_lowdim(store_path: str | Path, config: PolicyConfig) -> dict[str, np.ndarray]:
-    """All pose and action steps of the training episodes (for fitting the normalizers)."""
+    """All pose and action steps (and the `state` variant's fruit state) of the training
+    episodes, for fitting the normalizers; actions as the network predicts them.
+
+    With ``config.relative_dims``, "action" is (N, horizon, 10): for every step, the action
+    at each horizon offset from it (edges repeated as the sampler pads) less that step's
+    pose, so the per-step ranges fitted on it cover every training target.
+    """
     store = EpisodeStore.open(store_path, mode="r")
     train, _ = train_val_split(store.n_episodes, config.val_ratio, config.seed)
     slices = [store.episode_slice(int(i)) for i in np.flatnonzero(train)]
     steps = np.concatenate([np.arange(s.start, s.stop) for s in slices])
-    return {k: store.array(k)[: store.n_frames][steps] for k in ("pose", "action")}
+    keys = ("pose", "action", FRUIT_STATE_KEY) if config.uses_state else ("pose", "action")
+    lowdim = {k: store.array(k)[: store.n_frames] for k in keys}
+    out = {k: v[steps] for k, v in lowdim.items()}
+    if config.uses_state:  # as `preprocess_frames` gives it: relative to the tool
+        out[FRUIT_STATE_KEY] = tool_relative_state(out[FRUIT_STATE_KEY], out["pose"])
+    dims = list(config.relative_dims)
+    if dims:
+        first = config.n_obs_steps - 1
+        parts = []
+        for s in slices:
+            pose, action = lowdim["pose"][s], lowdim["action"][s]
+            now = np.arange(len(pose))[:, None] + np.arange(-first, config.horizon - first)
+            relative = action[np.clip(now, 0, len(pose) - 1)]  # (steps, horizon, 10)
+            relative[..., dims] -= pose[:, None, dims]
+            parts.append(relative)
+        out["action"] = np.concatenate(parts)
+    return out
 
 
 def data_fingerprint(store_path: str | Path, config: PolicyConfig) -> dict[str, Any]:

@@ -94,8 +94,10 @@ class Policy:
             k: {"dtype": str(np.asarray(v).dtype), "shape": list(np.shape(v))}
             for k, v in obs.items()
         }
-        if "pose" in keys:  # the env's pose may be float64; the store's is float32
-            keys["pose"]["dtype"] = self.fingerprint["keys"]["pose"]["dtype"]
+        for key, spec in keys.items():  # the env's float64 vectors are the store's float32
+            trained = self.fingerprint["keys"].get(key, {}).get("dtype", "")
+            if np.dtype(spec["dtype"]).kind == "f" and trained.startswith("float"):
+                spec["dtype"] = trained
         check_fingerprint(self.fingerprint, keys)
 
     def batch(self, obs_history: Sequence[Mapping[str, np.ndarray]]) -> dict[str, torch.Tensor]:

@@ -24,6 +24,7 @@ from torch import nn
 
 from dexfruit.policy.config import N_TACTILE, PolicyConfig
 from dexfruit.policy.normalizer import MinMaxNormalizer
+from dexfruit.privileged import FRUIT_STATE_DIM
 from dexfruit.rotations import POSE_DIM
 
 ACTION_GROUPS = {"position": slice(0, 3), "rotation": slice(3, 9), "gripper": slice(9, 10)}
@@ -68,6 +69,11 @@ class ImageEncoder(nn.Module):
         return self.pool(self.backbone.forward_features(images))
 
 
+def log_energy(energy: torch.Tensor, tau: float) -> torch.Tensor:
+    """log(E / tau): 0 at the contact threshold, about -3 untouched and +2 squeezing."""
+    return torch.log(energy / tau + 1e-3)
+
+
 class LearnedGate(nn.Module):
     """Weight in (0, 1) on the wrist features from both sensors' log contact energy."""
 
@@ -78,7 +84,7 @@ class LearnedGate(nn.Module):
 
     def forward(self, energy: torch.Tensor) -> torch.Tensor:
         """(..., 2) energies -> (..., 1) gate."""
-        return torch.sigmoid(self.net(torch.log(energy / self.tau + 1e-3)))
+        return torch.sigmoid(self.net(log_energy(energy, self.tau)))
 
 
 class Augmenter(nn.Module):
@@ -385,7 +391,10 @@ class DiffusionPolicy(nn.Module):
         self.augment = Augmenter(config)
         self.unet = ConditionalUnet1D(config)
         self.pose_normalizer = MinMaxNormalizer(unscaled=ROTATION_DIMS)
-        self.action_normalizer = MinMaxNormalizer(unscaled=ROTATION_DIMS)
+        # Relative actions get a range per chunk step (MinMaxNormalizer explains why).
+        steps = config.horizon if config.relative_dims else None
+        self.action_normalizer = MinMaxNormalizer(unscaled=ROTATION_DIMS, steps=steps)
+        self.state_normalizer = MinMaxNormalizer(FRUIT_STATE_DIM) if config.uses_state else None
         self.scheduler = make_scheduler(config)
         self.cache_blank_features = False
         """Reuse the wrist features of a blank image across calls (set by `Policy` for
@@ -436,8 +445,13 @@ class DiffusionPolicy(nn.Module):
     def global_condition(
         self, batch: Mapping[str, torch.Tensor], fast: bool = False
     ) -> torch.Tensor:
-        """concat(wrist feats per step, normalised pose per step, tactile feats) (B, D)."""
+        """concat(wrist feats per step, normalised pose per step, tactile feats) (B, D);
+        `state`: concat(normalised pose, normalised fruit state, log contact energy)."""
         pose = self.pose_normalizer.normalize(batch["pose"])
+        if self.state_normalizer is not None:
+            state = self.state_normalizer.normalize(batch["state"])
+            energy = log_energy(batch["energy"], self.config.tau)
+            return torch.cat([pose, state, energy], dim=-1).flatten(1)
         parts = []
         if self.config.uses_wrist:
             feats = self._wrist_features(batch["wrist"], fast)
@@ -461,7 +475,7 @@ class DiffusionPolicy(nn.Module):
         reference for inference equality, and made CPU training ~2x slower.
         """
         cond = self.global_condition(batch, fast=True)
-        actions = self.action_normalizer.normalize(batch["action"])
+        actions = self.action_normalizer.normalize(self.to_relative(batch["action"], batch["pose"]))
         noise = torch.randn_like(actions)
         steps = torch.randint(
             0, self.config.num_train_timesteps, (len(actions),), device=actions.device
@@ -473,6 +487,7 @@ class DiffusionPolicy(nn.Module):
         with torch.no_grad():
             alpha = self.scheduler.alphas_cumprod.to(actions.device)[steps].view(-1, 1, 1)
             x0 = ((noisy - (1 - alpha).sqrt() * pred) / alpha.sqrt()).clamp(-1, 1)
+            x0 = self.to_absolute(self.action_normalizer.unnormalize(x0), batch["pose"])
             metrics = {"loss": loss.item(), **self.action_errors(x0, batch["action"])}
         return loss, metrics
 
@@ -480,10 +495,30 @@ class DiffusionPolicy(nn.Module):
         """`compute_loss`: wrappers such as DistributedDataParallel sync through forward."""
         return self.compute_loss(batch)
 
-    def action_errors(self, normalized: torch.Tensor, target: torch.Tensor) -> dict[str, float]:
-        """MSE per action group in real units between a normalised prediction and a target."""
-        error = (self.action_normalizer.unnormalize(normalized) - target) ** 2
+    @staticmethod
+    def action_errors(predicted: torch.Tensor, target: torch.Tensor) -> dict[str, float]:
+        """MSE per action group between predicted and target actions, both in real units."""
+        error = (predicted - target) ** 2
         return {f"mse_{name}": error[..., s].mean().item() for name, s in ACTION_GROUPS.items()}
+
+    def to_relative(self, actions: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+        """Absolute actions (B, H, 10) -> the network's targets: `relative_dims` minus the
+        latest measured pose (B, T, 10) of the observation window; the rest unchanged."""
+        dims = list(self.config.relative_dims)
+        if not dims:
+            return actions
+        relative = actions.clone()
+        relative[..., dims] -= pose[:, -1:, dims]
+        return relative
+
+    def to_absolute(self, actions: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+        """The inverse of `to_relative` (``pose`` may have batch 1 for several draws)."""
+        dims = list(self.config.relative_dims)
+        if not dims:
+            return actions
+        absolute = actions.clone()
+        absolute[..., dims] += pose[:, -1:, dims]
+        return absolute
 
     # -- inference ----------------------------------------------------------------------------
     def _inference_scheduler(self) -> DDIMScheduler:
@@ -522,7 +557,7 @@ class DiffusionPolicy(nn.Module):
             for t in scheduler.timesteps:
                 eps = self.unet(x, t.to(x.device).expand(len(x)), cond)
                 x = scheduler.step(eps, t, x).prev_sample
-        return self.action_normalizer.unnormalize(x)
+        return self.to_absolute(self.action_normalizer.unnormalize(x), batch["pose"])
 
     def train(self, mode: bool = True) -> DiffusionPolicy:
         self._blank_features = None  # weights may change: forget the blank-image features

@@ -26,28 +26,35 @@ class MinMaxNormalizer(nn.Module):
     """Per-dimension affine map of [min, max] onto [-1, 1]; stats are buffers (saved).
 
     ``unscaled`` dimensions are passed through as they are (still returned exactly at
-    their fitted value when constant).
+    their fitted value when constant). With ``steps``, every step of a chunk has its own
+    range (stats (steps, dim)): relative actions one step ahead span millimetres where
+    fifteen steps ahead they span the workspace, and one range for all would spend the
+    network's precision on the far steps it never executes.
     """
 
-    def __init__(self, dim: int = POSE_DIM, unscaled: Sequence[int] = ()) -> None:
+    def __init__(
+        self, dim: int = POSE_DIM, unscaled: Sequence[int] = (), steps: int | None = None
+    ) -> None:
         super().__init__()
-        self.register_buffer("minimum", -torch.ones(dim))
-        self.register_buffer("maximum", torch.ones(dim))
+        shape = (dim,) if steps is None else (steps, dim)
+        self.register_buffer("minimum", -torch.ones(shape))
+        self.register_buffer("maximum", torch.ones(shape))
         mask = torch.zeros(dim, dtype=torch.bool)
         mask[list(unscaled)] = True
         self.register_buffer("unscaled", mask, persistent=False)  # set by the model, not data
 
     @torch.no_grad()
     def fit(self, values: np.ndarray | torch.Tensor) -> MinMaxNormalizer:
-        """Fit on (N, dim) samples (all training steps)."""
-        data = torch.as_tensor(np.asarray(values), dtype=torch.float32).reshape(-1, self.dim)
+        """Fit on (N, dim) samples (all training steps), or (N, steps, dim) with ``steps``."""
+        data = torch.as_tensor(np.asarray(values), dtype=torch.float32)
+        data = data.reshape(-1, *self.minimum.shape)
         self.minimum.copy_(data.min(dim=0).values)
         self.maximum.copy_(data.max(dim=0).values)
         return self
 
     @property
     def dim(self) -> int:
-        return self.minimum.numel()
+        return self.minimum.shape[-1]
 
     def _scale_offset(self) -> tuple[torch.Tensor, torch.Tensor]:
         span = self.maximum - self.minimum

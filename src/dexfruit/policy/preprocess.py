@@ -20,6 +20,7 @@ import torch
 
 from dexfruit.images import resize_square
 from dexfruit.policy.config import PolicyConfig
+from dexfruit.privileged import FRUIT_STATE_KEY
 from dexfruit.tactile import contact_energy, difference_image
 
 TACTILE_KEYS = ("tactile_left", "tactile_right")
@@ -32,12 +33,20 @@ def _to_unit_range(images: np.ndarray) -> torch.Tensor:
     return (tensor.float() / 127.5 - 1.0).contiguous()
 
 
+def tool_relative_state(fruit_state: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """(T, 4) grasp point xyz and fruit bottom -> the same less the tool's xyz (and z)."""
+    return (np.asarray(fruit_state) - np.asarray(pose)[:, [0, 1, 2, 2]]).astype(np.float32)
+
+
 def needed_keys(config: PolicyConfig) -> tuple[str, ...]:
-    """Raw observation keys the policy reads (the tactile frames also feed the gate)."""
+    """Raw observation keys the policy reads (the tactile frames also feed the gate and
+    the `state` variant's contact energies)."""
     keys: list[str] = ["pose"]
+    if config.uses_state:
+        keys.append(FRUIT_STATE_KEY)
     if config.uses_wrist:
         keys.append("wrist_rgb")
-    if config.uses_tactile or config.gated:
+    if config.uses_tactile or config.gated or config.uses_state:
         keys += [*TACTILE_KEYS, "tactile_left_ref", "tactile_right_ref"]
     return tuple(keys)
 
@@ -54,13 +63,20 @@ def preprocess_frames(frames: Mapping[str, np.ndarray], config: PolicyConfig) ->
     frames' own resolution, as the episode store records it), ``contact`` (T,) bool
     (energy >= tau on either sensor), ``wrist`` (T, 3, S, S) float32 in [-1, 1], blanked
     to -1 at contact steps when the image gate is on, and ``tactile`` (T, 2, 1, S, S)
-    float32 in [-1, 1].
+    float32 in [-1, 1]; for the `state` variant ``state`` (T, 4) float32 (the privileged
+    fruit state relative to the tool position, real units) and no tactile images.
     """
     size = config.image_size
     pose = np.asarray(frames["pose"], dtype=np.float32)
     steps = len(pose)
     out: dict[str, Any] = {"pose": torch.from_numpy(pose.copy())}
     energy = np.zeros((steps, len(TACTILE_KEYS)), dtype=np.float32)
+    if config.uses_state:
+        # Where the fruit is as seen from the tool (grasp point and bottom minus the tool's
+        # position), as a wrist camera shows it: a small network then need not learn to
+        # subtract two workspace-wide coordinates to millimetres.
+        state = tool_relative_state(np.asarray(frames[FRUIT_STATE_KEY]), pose)
+        out["state"] = torch.from_numpy(state)
     if "tactile_left" in needed_keys(config):
         diffs = []
         for j, key in enumerate(TACTILE_KEYS):
@@ -68,10 +84,12 @@ def preprocess_frames(frames: Mapping[str, np.ndarray], config: PolicyConfig) ->
             ref = np.broadcast_to(np.asarray(frames[f"{key}_ref"]), frame.shape)
             diff = difference_image(frame, ref, config.tactile_gain)  # (T, H', W') uint8
             energy[:, j] = contact_energy(diff)
-            # resize_square works on RGB; the grey image is resized as three equal channels.
-            grey = resize_square(np.repeat(diff[..., None], 3, axis=-1), size)[..., :1]
-            diffs.append(grey)
-        out["tactile"] = _to_unit_range(np.stack(diffs, axis=1))  # (T, 2, 1, S, S)
+            if config.uses_tactile:
+                # resize_square works on RGB; the grey image is resized as three equal channels.
+                grey = resize_square(np.repeat(diff[..., None], 3, axis=-1), size)[..., :1]
+                diffs.append(grey)
+        if diffs:
+            out["tactile"] = _to_unit_range(np.stack(diffs, axis=1))  # (T, 2, 1, S, S)
     contact = (energy >= config.tau).any(axis=1)
     out["energy"] = torch.from_numpy(energy)
     out["contact"] = torch.from_numpy(contact)

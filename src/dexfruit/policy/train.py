@@ -42,6 +42,7 @@ from dexfruit.policy.config import PolicyConfig, add_arguments, make_config
 from dexfruit.policy.dataset import PolicyDataset, data_fingerprint, training_lowdim
 from dexfruit.policy.model import ACTION_GROUPS, DiffusionPolicy
 from dexfruit.policy.preprocess import collate
+from dexfruit.privileged import FRUIT_STATE_KEY
 
 RESUMABLE_CHANGES = frozenset(
     {"epochs", "num_workers", "frame_cache_mb", "checkpoint_every", "val_every", "extra"}
@@ -181,8 +182,7 @@ def validate(model: DiffusionPolicy, loader: DataLoader, device: torch.device) -
         if i == 0:
             noise = torch.randn(batch["action"].shape, device=device)
             actions = model.sample(batch, noise, fast=True)
-            normalized = model.action_normalizer.normalize(actions)
-            errors = model.action_errors(normalized, batch["action"])
+            errors = model.action_errors(actions, batch["action"])
             sampled = {f"sample_{k}": v for k, v in errors.items()}
     return {k: v / max(count, 1) for k, v in totals.items()} | sampled
 
@@ -249,6 +249,8 @@ def train(
     lowdim = training_lowdim(data_path, config)
     model.pose_normalizer.fit(lowdim["pose"])
     model.action_normalizer.fit(lowdim["action"])
+    if model.state_normalizer is not None:
+        model.state_normalizer.fit(lowdim[FRUIT_STATE_KEY])
     start_epoch, state = 0, None
     if init_from is not None and resume:
         raise ValueError("choose one of resume (this run) and init_from (another run)")
@@ -378,6 +380,7 @@ def run_from_args(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "lr": args.lr,
         "warmup_steps": args.warmup_steps,
+        "relative_dims": args.relative_dims,
     }
     config = make_config(args.profile, **{k: v for k, v in overrides.items() if v is not None})
     last = train(
