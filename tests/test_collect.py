@@ -179,3 +179,27 @@ def test_dart_jaw_perturbation_is_recorded_and_kept_off_contact(tmp_path):
     feeling = (ep["action"][:, 9] > 0.26) & (ep["contact_energy"].max(axis=1) < 200)
     lead = ep["action"][feeling, 9] - ep["pose"][feeling, 9]
     assert len(lead) > 3 and np.all(lead > 0) and np.all(lead < 0.02)
+
+
+def test_the_expert_draws_its_speed_per_episode_within_the_spread():
+    import pytest
+
+    from dexfruit.sim.controllers import GraspConfig, expert
+    from dexfruit.sim.env import PickPlaceEnv
+
+    env = PickPlaceEnv(fruit="tomato", size="small", image_size=32, tactile_size=32)
+    spec = env.world.catalogue.fruit("tomato")
+    obs, info = env.reset(seed=0)
+    speeds = set()
+    for spread in (0.0, 0.04):
+        controller = expert(env.world.catalogue, spec, speed_spread=spread)
+        for k in range(6):
+            controller.reset(obs, info, np.random.default_rng(k))
+            speeds.add((spread, round(controller.config.speed, 6)))
+    default = GraspConfig().speed
+    assert {s for p, s in speeds if p == 0.0} == {default}
+    spread_speeds = [s for p, s in speeds if p == 0.04]
+    assert len(spread_speeds) == 6 and all(abs(s - default) <= 0.04 for s in spread_speeds)
+    with pytest.raises(ValueError, match="speed_spread"):
+        expert(env.world.catalogue, spec, default)
+    env.close()

@@ -164,6 +164,7 @@ def _collect(args: argparse.Namespace) -> int:
         action_noise=args.action_noise,
         gripper_noise=args.gripper_noise,
         gripper_pause_rate=args.gripper_pauses,
+        **({} if args.speed_spread is None else {"speed_spread": args.speed_spread}),
         start_spread=args.start_spread,
     )
     summary = collect(config, args.out, progress=not args.no_progress)
@@ -379,8 +380,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "collect",
         help="record expert demonstrations in the simulator into an episode store",
-        description="Record demonstrations of the simulated expert (the tactile grasp with a "
-        "person's variability: start pose, fruit instance and size, speed) into "
+        description="Record demonstrations of the simulated expert (the tactile grasp; every "
+        "episode draws its start pose, fruit instance and size and the expert's speed) into "
         "a crash-safe zarr episode store. Only successful demos are kept unless "
         "--keep-failed. Re-running with the same --out resumes.",
     )
@@ -409,6 +410,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="DART: push the executed wrist position off the expert's path by smooth noise "
         "of this std (e.g. 0.004) and record the expert's corrections; teaches a cloned "
         "policy to recover from its own drift (default: %(default)s, plain demos)",
+    )
+    p.add_argument(
+        "--speed-spread",
+        type=float,
+        metavar="M_PER_S",
+        help="draw the expert's wrist speed per episode within this much of its default "
+        "(0: one speed; default: CollectConfig.speed_spread)",
     )
     p.add_argument(
         "--gripper-noise",

@@ -1,8 +1,7 @@
 """Record expert demonstrations in the simulator into an episode store.
 
-The demonstrator is the tactile grasp with a person's variability
-(`controllers.expert`); every episode draws its fruit instance and size class
-(mixed by default), start pose, speed, aim and squeeze. Each step records what a
+The demonstrator is the tactile grasp (`controllers.expert`); every episode draws its
+fruit instance and size class (mixed by default), start pose and speed. Each step records what a
 policy will see (wrist and tactile images, the measured pose) and what the expert
 commanded (the 10-D action), plus contact force, bruise fraction and success.
 
@@ -33,7 +32,7 @@ from tqdm import tqdm
 
 from dexfruit.data.store import EpisodeStore, KeySpec, StoreConfig, store_info
 from dexfruit.privileged import FRUIT_STATE_DIM, FRUIT_STATE_KEY
-from dexfruit.sim.controllers import expert, obs_rotation
+from dexfruit.sim.controllers import SPEED_SPREAD, expert, obs_rotation
 from dexfruit.sim.env import PickPlaceEnv
 from dexfruit.tactile import TAU
 
@@ -74,6 +73,10 @@ class CollectConfig:
     gripper_noise: float = 0.0
     """Std (closure units, 1 = closed) of smooth noise on the executed jaw command while
     no sensor feels contact; the recorded action stays the expert's. 0 = none."""
+    speed_spread: float = SPEED_SPREAD
+    """Half-width (m/s) of the per-episode spread of the expert's wrist speed around its
+    default (0 = one speed). The window cannot show it, yet a policy cloned from demos
+    without it failed in closed loop (`Variability`)."""
     gripper_pause_rate: float = 0.0
     """Chance per step, while no sensor feels contact, that the executed jaw command
     stalls for 1-4 steps (a jaw left short of the fruit). 0 = never."""
@@ -228,7 +231,7 @@ def collect(config: CollectConfig, out: str | Path, progress: bool = True) -> di
         )
         store = EpisodeStore.create(out, store_config)
         attempts_done = 0
-    controller = expert(env.world.catalogue, spec)
+    controller = expert(env.world.catalogue, spec, config.speed_spread)
     max_attempts = int(np.ceil(config.episodes * config.max_attempts_factor))
     kept = store.n_episodes
     attempts, successes, started = attempts_done, 0, time.perf_counter()

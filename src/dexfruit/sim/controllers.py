@@ -79,16 +79,19 @@ class GraspConfig:
 
 @dataclass(frozen=True)
 class Variability:
-    """Per-episode spread of a human demonstrator, so a policy must condition on the fruit.
+    """Per-episode spread of a human demonstrator beyond what the env varies.
 
     The paper's teleoperated demos vary start pose (the env randomises it) and fruit
-    (instance and size); a person also varies their speed, which the observation window
-    shows (two measured poses). Spreads a policy could not see (aim error, where on the
-    goal the fruit goes, a random squeeze margin, path wobble) are left out: they made the
-    window ambiguous about the expert's action without teaching anything (docs/policy.md).
+    (instance and size); a person also varies their speed. Two measured poses show the
+    speed only roughly (the wrist follower's steps alternate in length): a regressor on
+    privileged state predicts the executed actions to 5.6 mm with a 0.08-0.16 m/s spread
+    and to 2.3 mm at one speed. Yet cloned from one-speed demos it picked 6 of 72 fruit in
+    closed loop, from spread demos 45 of 72 (docs/policy.md): the spread keeps a policy
+    from replaying one timing, so collection keeps it. Spreads a policy could never see
+    (aim error, goal scatter, squeeze margin, path wobble) are gone.
     """
 
-    speed: tuple[float, float] = (0.08, 0.16)
+    speed: tuple[float, float]
     """Range of the wrist speed (m/s), drawn per episode."""
 
 
@@ -283,9 +286,20 @@ class FixedGrasp(TactileGrasp):
         )
 
 
-def expert(catalogue: Catalogue, spec: FruitSpec) -> TactileGrasp:
-    """The demonstrator: the tactile grasp with a person's episode-to-episode spread."""
-    return TactileGrasp(catalogue, spec, variability=Variability())
+SPEED_SPREAD = 0.04
+"""The demonstrator's per-episode speed spread (m/s) around `GraspConfig.speed`."""
+
+
+def expert(
+    catalogue: Catalogue, spec: FruitSpec, speed_spread: float = SPEED_SPREAD
+) -> TactileGrasp:
+    """The demonstrator: the tactile grasp, its speed drawn per episode within
+    ``speed_spread`` (m/s) of the default (0: always the default; `Variability`)."""
+    speed = GraspConfig().speed
+    if not 0.0 <= speed_spread < speed:
+        raise ValueError(f"speed_spread must be in [0, {speed}) m/s, got {speed_spread}")
+    spread = Variability(speed=(speed - speed_spread, speed + speed_spread))
+    return TactileGrasp(catalogue, spec, variability=spread if speed_spread > 0 else None)
 
 
 CONTROLLERS = {"scripted": TactileGrasp, "scripted-fixed": FixedGrasp, "expert": expert}
