@@ -151,3 +151,72 @@ def test_a_checkpoint_of_another_variant_is_refused(run_dir):
 
     with pytest.raises(CheckpointError, match="not the requested 'touch'"):
         Policy.load(run_dir, variant="touch")
+
+
+def test_the_state_reference_trains_on_collected_demos_and_runs_in_the_simulator(run_dir, tmp_path):
+    # The store the fixture collected records the privileged fruit state; the rollout env
+    # provides it, so the diagnostic policy runs end to end like any checkpoint.
+    config = cpu_config(
+        variant="state",
+        horizon=8,
+        n_action_steps=4,
+        down_dims=(16, 32),
+        step_embed_dim=16,
+        batch_size=16,
+        warmup_steps=2,
+        epochs=1,
+        val_ratio=0.34,
+    )
+    last = train(config, run_dir.parent / "tomato.zarr", tmp_path / "state", progress=False)
+    report = run_rollouts(
+        RolloutConfig(
+            checkpoint=str(last),
+            fruit="tomato",
+            size="small",
+            episodes=1,
+            seed=3,
+            image_size=32,
+            tactile_size=32,
+            max_steps=12,
+        ),
+        progress=False,
+    )
+    assert report["episodes"][0]["steps"] == 12
+
+
+def test_any_controller_object_can_be_rolled_out():
+    from dexfruit.sim.controllers import TactileGrasp
+
+    config = RolloutConfig(
+        controller="scripted",
+        fruit="tomato",
+        size="small",
+        episodes=1,
+        seed=3,
+        image_size=32,
+        tactile_size=32,
+        max_steps=40,
+    )
+    by_name = run_rollouts(config, progress=False)
+
+    class Recording:
+        """Wraps the scripted grasp, counting the steps it is asked for."""
+
+        def __init__(self) -> None:
+            self.calls = 0
+
+        def reset(self, obs, info, rng=None) -> None:
+            from dexfruit.sim.catalogue import load_catalogue
+
+            catalogue = load_catalogue()
+            self.inner = TactileGrasp(catalogue, catalogue.fruit("tomato"))
+            self.inner.reset(obs, info, rng)
+
+        def act(self, obs, dt=0.1):
+            self.calls += 1
+            return self.inner.act(obs, dt)
+
+    recording = Recording()
+    given = run_rollouts(config, progress=False, controller=recording)
+    assert recording.calls == given["episodes"][0]["steps"] == by_name["episodes"][0]["steps"]
+    assert given["episodes"][0]["bruise_pct"] == by_name["episodes"][0]["bruise_pct"]

@@ -114,8 +114,13 @@ def run_rollouts(
     video_path: str | Path | None = None,
     video_episodes: int = 2,
     progress: bool = True,
+    controller=None,
 ) -> dict:
-    """Run the episodes; returns the metrics as a JSON-ready dict."""
+    """Run the episodes; returns the metrics as a JSON-ready dict.
+
+    ``controller``: any object with ``reset(obs, info, rng)`` and ``act(obs, dt)`` to run
+    instead of the one `make_controller` makes from the config (e.g. a diagnostic policy).
+    """
     if config.episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {config.episodes}")
     env = PickPlaceEnv(
@@ -128,9 +133,10 @@ def run_rollouts(
         start_spread=config.start_spread,
         privileged_state=True,  # read only by the low-dimensional reference policy
     )
-    controller = make_controller(
-        config, env.world.catalogue, env.world.catalogue.fruit(config.fruit)
-    )
+    if controller is None:
+        controller = make_controller(
+            config, env.world.catalogue, env.world.catalogue.fruit(config.fruit)
+        )
     frames: list[np.ndarray] = []
     episodes = []
     steps, step_time = 0, 0.0

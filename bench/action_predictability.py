@@ -1,0 +1,189 @@
+"""How well does the observation window determine the expert's action chunk?
+
+A plain regressor (MLP, MSE) learns the executed part of the action chunk (wrist xyz and
+jaw, chunk steps 1-8 as a policy runs them) from what a policy could know at best: the two
+measured poses, the privileged fruit state seen from the tool and both sensors' log
+contact energy. Whatever error it keeps on held-out episodes is ambiguity in the demos
+(hidden state such as a per-episode speed the window cannot show), which no policy,
+diffusion or not, can remove. The error is split by phase: far from the fruit, near it
+before contact, and touching.
+
+    python bench/action_predictability.py data/strawberry-mixed.zarr [more.zarr ...]
+
+Needs stores recorded with the privileged fruit state (`dexfruit collect` records it).
+
+``--rollouts N`` then runs that regressor as a policy in the simulator (N fresh strawberries
+per size on seeds from 1000, which no demo uses; ``--execute K`` chunk steps per
+prediction): a closed-loop check of the demos and the loop with neither perception nor
+diffusion sampling in the way.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from dexfruit.data import EpisodeStore
+from dexfruit.data.sampler import train_val_split
+from dexfruit.policy.config import PolicyConfig
+from dexfruit.policy.model import log_energy
+from dexfruit.policy.preprocess import tool_relative_state
+from dexfruit.privileged import FRUIT_STATE_KEY
+from dexfruit.rotations import matrix_to_rot6d
+from dexfruit.tactile import tactile_energy
+
+TARGET_DIMS = [0, 1, 2, 9]
+"""Wrist xyz and jaw closure: the rotation is constant in these demos."""
+NEAR = 0.03
+"""Within this distance (m) of the grasp point the wrist is "near" the fruit."""
+
+
+def windows(store: EpisodeStore, mask: np.ndarray, config: PolicyConfig):
+    """Features (two steps) and chunk targets (horizon, 4) of every step of the episodes."""
+    n = store.n_frames
+    pose, action = store.array("pose")[:n], store.array("action")[:n]
+    state, energy = store.array(FRUIT_STATE_KEY)[:n], store.array("contact_energy")[:n]
+    first = config.n_obs_steps - 1
+    features, targets = [], []
+    for episode in np.flatnonzero(mask):
+        s = store.episode_slice(int(episode))
+        p = pose[s]
+        log_e = log_energy(torch.from_numpy(energy[s]), config.tau).numpy()
+        step = np.concatenate([p[:, TARGET_DIMS], tool_relative_state(state[s], p), log_e], 1)
+        steps = np.arange(len(p))
+        obs = np.clip(steps[:, None] + np.arange(-first, 1), 0, len(p) - 1)
+        chunk = np.clip(steps[:, None] + np.arange(-first, config.horizon - first), 0, len(p) - 1)
+        features.append(step[obs].reshape(len(p), -1))
+        targets.append(action[s][chunk][..., TARGET_DIMS])
+    return torch.from_numpy(np.concatenate(features)), torch.from_numpy(np.concatenate(targets))
+
+
+class RegressorPolicy:
+    """The regressor as a controller: the latest two observations -> ``execute`` actions."""
+
+    def __init__(self, net, scales, config: PolicyConfig, execute: int) -> None:
+        from dexfruit.sim.world import TOP_DOWN
+
+        self.net, self.scales, self.config, self.execute = net, scales, config, execute
+        self.rot6d = matrix_to_rot6d(TOP_DOWN)
+
+    def reset(self, obs: dict, info: dict, rng=None) -> None:
+        self.history, self.queue = [obs] * self.config.n_obs_steps, []
+
+    def _features(self, obs: dict) -> np.ndarray:
+        sides = ("left", "right")
+        energy = [tactile_energy(obs[f"tactile_{s}"], obs[f"tactile_{s}_ref"]) for s in sides]
+        energy = torch.tensor(energy, dtype=torch.float32)
+        pose = obs["pose"].astype(np.float32)[None]
+        state = tool_relative_state(obs[FRUIT_STATE_KEY][None], pose)[0]
+        return np.concatenate([pose[0, TARGET_DIMS], state, log_energy(energy, self.config.tau)])
+
+    def act(self, obs: dict, dt: float = 0.1) -> np.ndarray:
+        self.history = [*self.history[1:], obs]
+        if not self.queue:
+            x_mean, x_std, y_mean, y_std = self.scales
+            x = torch.from_numpy(np.concatenate([self._features(o) for o in self.history]))
+            with torch.no_grad():
+                chunk = (self.net((x - x_mean) / x_std).view_as(y_mean) * y_std + y_mean).numpy()
+            start = self.config.n_obs_steps - 1
+            self.queue = [
+                np.concatenate([c[:3], self.rot6d, [np.clip(c[3], 0.0, 1.0)]])
+                for c in chunk[start : start + self.execute]
+            ]
+        return self.queue.pop(0)
+
+
+def closed_loop(policy: RegressorPolicy, episodes: int) -> None:
+    from dexfruit.evaluation.rollout import RolloutConfig, run_rollouts
+
+    total = 0
+    print(f"\nclosed loop, {policy.execute} of each chunk's actions executed:")
+    print("| size | success | failures |\n|---|---|---|")
+    for size in ("small", "medium", "large"):
+        config = RolloutConfig(controller="regressor", size=size, episodes=episodes, seed=1000)
+        report = run_rollouts(config, progress=False, controller=policy)
+        total += report["successes"]
+        failures = ", ".join(f"{n} {k}" for k, n in report["failures"].items() if n)
+        print(f"| {size} | {report['successes']}/{episodes} | {failures} |")
+    print(f"| all | {total}/{3 * episodes} | |")
+
+
+def measure(path: str, steps: int, seed: int, rollouts: int, execute: int) -> None:
+    config = PolicyConfig()  # the window and horizon every policy uses
+    store = EpisodeStore.open(path, mode="r")
+    train, val = train_val_split(store.n_episodes, config.val_ratio, config.seed)
+    xt, yt = windows(store, train, config)
+    xv, yv = windows(store, val, config)
+    torch.manual_seed(seed)
+    x_mean, x_std = xt.mean(0), xt.std(0) + 1e-6
+    y_mean, y_std = yt.mean(0), yt.std(0) + 1e-6
+    net = torch.nn.Sequential(
+        torch.nn.Linear(xt.shape[1], 512),
+        torch.nn.Mish(),
+        torch.nn.Linear(512, 512),
+        torch.nn.Mish(),
+        torch.nn.Linear(512, yt[0].numel()),
+    )
+    optimizer = torch.optim.AdamW(net.parameters(), lr=1e-3)
+    started = time.perf_counter()
+    for _ in range(steps):
+        i = torch.randint(0, len(xt), (256,))
+        pred = net((xt[i] - x_mean) / x_std).view_as(yt[i])
+        loss = ((pred - (yt[i] - y_mean) / y_std) ** 2).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    with torch.no_grad():
+        pred = net((xv - x_mean) / x_std).view_as(yv) * y_std + y_mean
+    executed = slice(config.n_obs_steps - 1, config.n_obs_steps - 1 + config.n_action_steps)
+    error = ((pred - yv) ** 2)[:, executed].numpy()
+    position, jaw = error[..., :3].sum(-1).mean(1), error[..., 3].mean(1)
+    now = xv[:, -10:].numpy()  # the latest step's features
+    distance = np.linalg.norm(now[:, 4:7], axis=1)
+    touching = (now[:, 8:10] > 0).all(1)
+    print(
+        f"\n{path}: {store.n_episodes} episodes ({int(val.sum())} held out), "
+        f"{steps} steps in {time.perf_counter() - started:.0f} s"
+    )
+    print("| windows | share | wrist RMS error (mm) | jaw RMS error (closure) |")
+    print("|---|---|---|---|")
+    phases = {
+        "all": np.ones(len(now), dtype=bool),
+        f"far (> {NEAR * 100:.0f} cm from the grasp point), no touch": (distance > NEAR)
+        & ~touching,
+        "near, before contact": (distance <= NEAR) & ~touching,
+        "both sensors touching": touching,
+    }
+    for name, mask in phases.items():
+        if mask.any():
+            print(
+                f"| {name} | {mask.mean():.2f} | {1000 * np.sqrt(position[mask].mean() / 3):.1f} "
+                f"| {np.sqrt(jaw[mask].mean()):.3f} |"
+            )
+    if rollouts:
+        scales = (x_mean, x_std, y_mean, y_std)
+        closed_loop(RegressorPolicy(net, scales, config, execute), rollouts)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument("stores", nargs="+", help="episode stores with the fruit state")
+    parser.add_argument("--steps", type=int, default=4000, help="regressor training steps")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--rollouts", type=int, default=0, help="closed-loop fruit per size")
+    parser.add_argument("--execute", type=int, default=8, help="chunk steps run per prediction")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    for path in args.stores:
+        measure(path, args.steps, args.seed, args.rollouts, args.execute)
+
+
+if __name__ == "__main__":
+    main()
