@@ -13,6 +13,24 @@ from dexfruit.policy.train import train
 from dexfruit.sim.collect import CollectConfig, collect
 
 
+def tiny_config(**overrides):
+    settings = {
+        "image_size": 32,
+        "horizon": 8,
+        "n_action_steps": 4,
+        "encoder_width": 8,
+        "feature_dim": 16,
+        "pool_heads": 2,
+        "down_dims": (16, 32),
+        "step_embed_dim": 16,
+        "batch_size": 16,
+        "warmup_steps": 2,
+        "epochs": 1,
+        "val_ratio": 0.34,
+    }
+    return cpu_config(**(settings | overrides))
+
+
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     torch.set_num_threads(1)
@@ -25,21 +43,7 @@ def run_dir(tmp_path_factory):
         store,
         progress=False,
     )
-    config = cpu_config(
-        image_size=32,
-        horizon=8,
-        n_action_steps=4,
-        encoder_width=8,
-        feature_dim=16,
-        pool_heads=2,
-        down_dims=(16, 32),
-        step_embed_dim=16,
-        batch_size=16,
-        warmup_steps=2,
-        epochs=1,
-        val_ratio=0.34,
-    )
-    train(config, store, root / "run", progress=False)
+    train(tiny_config(), store, root / "run", progress=False)
     return root / "run"
 
 
@@ -156,18 +160,12 @@ def test_a_checkpoint_of_another_variant_is_refused(run_dir):
 def test_the_state_reference_trains_on_collected_demos_and_runs_in_the_simulator(run_dir, tmp_path):
     # The store the fixture collected records the privileged fruit state; the rollout env
     # provides it, so the diagnostic policy runs end to end like any checkpoint.
-    config = cpu_config(
-        variant="state",
-        horizon=8,
-        n_action_steps=4,
-        down_dims=(16, 32),
-        step_embed_dim=16,
-        batch_size=16,
-        warmup_steps=2,
-        epochs=1,
-        val_ratio=0.34,
+    last = train(
+        tiny_config(variant="state"),
+        run_dir.parent / "tomato.zarr",
+        tmp_path / "state",
+        progress=False,
     )
-    last = train(config, run_dir.parent / "tomato.zarr", tmp_path / "state", progress=False)
     report = run_rollouts(
         RolloutConfig(
             checkpoint=str(last),
