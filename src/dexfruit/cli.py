@@ -357,7 +357,8 @@ def build_parser() -> argparse.ArgumentParser:
         "train",
         help="train a tactile diffusion policy on an episode store",
         description="Train a diffusion policy (variants: vision, touch, vision_touch, dexfruit = "
-        "the paper's vision/touch switch) on an episode store. Profiles: cpu (small, this "
+        "the paper's vision/touch switch; state = a simulator-only reference on the privileged "
+        "fruit position) on an episode store. Profiles: cpu (small, this "
         "machine) and paper (the paper's settings, for GPUs; multi-GPU: `accelerate launch -m "
         "dexfruit.policy.train ...`). Logs to RUN_DIR/metrics.csv and RUN_DIR/tb (TensorBoard); "
         "checkpoints in RUN_DIR/checkpoints; --resume continues.",
