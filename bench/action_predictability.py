@@ -29,6 +29,7 @@ import torch
 from dexfruit.data import EpisodeStore
 from dexfruit.data.sampler import train_val_split
 from dexfruit.policy.config import PolicyConfig
+from dexfruit.policy.dataset import chunk_steps
 from dexfruit.policy.model import log_energy
 from dexfruit.policy.preprocess import tool_relative_state
 from dexfruit.privileged import FRUIT_STATE_KEY
@@ -46,17 +47,14 @@ def windows(store: EpisodeStore, mask: np.ndarray, config: PolicyConfig):
     n = store.n_frames
     pose, action = store.array("pose")[:n], store.array("action")[:n]
     state, energy = store.array(FRUIT_STATE_KEY)[:n], store.array("contact_energy")[:n]
-    first = config.n_obs_steps - 1
     features, targets = [], []
     for episode in np.flatnonzero(mask):
         s = store.episode_slice(int(episode))
         p = pose[s]
         log_e = log_energy(torch.from_numpy(energy[s]), config.tau).numpy()
         step = np.concatenate([p[:, TARGET_DIMS], tool_relative_state(state[s], p), log_e], 1)
-        steps = np.arange(len(p))
-        obs = np.clip(steps[:, None] + np.arange(-first, 1), 0, len(p) - 1)
-        chunk = np.clip(steps[:, None] + np.arange(-first, config.horizon - first), 0, len(p) - 1)
-        features.append(step[obs].reshape(len(p), -1))
+        chunk = chunk_steps(len(p), config)
+        features.append(step[chunk[:, : config.n_obs_steps]].reshape(len(p), -1))
         targets.append(action[s][chunk][..., TARGET_DIMS])
     return torch.from_numpy(np.concatenate(features)), torch.from_numpy(np.concatenate(targets))
 

@@ -110,6 +110,15 @@ class PolicyDataset(Dataset):
         return item
 
 
+def chunk_steps(length: int, config: PolicyConfig) -> np.ndarray:
+    """(length, horizon) episode steps of the chunk each step's window predicts: from
+    ``n_obs_steps - 1`` before that step on, the episode's edges repeated as the sampler
+    pads them."""
+    first = config.n_obs_steps - 1
+    steps = np.arange(length)[:, None] + np.arange(-first, config.horizon - first)
+    return np.clip(steps, 0, length - 1)
+
+
 def training_lowdim(store_path: str | Path, config: PolicyConfig) -> dict[str, np.ndarray]:
     """All pose and action steps (and the `state` variant's fruit state) of the training
     episodes, for fitting the normalizers; actions as the network predicts them.
@@ -129,12 +138,10 @@ def training_lowdim(store_path: str | Path, config: PolicyConfig) -> dict[str, n
         out[FRUIT_STATE_KEY] = tool_relative_state(out[FRUIT_STATE_KEY], out["pose"])
     dims = list(config.relative_dims)
     if dims:
-        first = config.n_obs_steps - 1
         parts = []
         for s in slices:
             pose, action = lowdim["pose"][s], lowdim["action"][s]
-            now = np.arange(len(pose))[:, None] + np.arange(-first, config.horizon - first)
-            relative = action[np.clip(now, 0, len(pose) - 1)]  # (steps, horizon, 10)
+            relative = action[chunk_steps(len(pose), config)]  # (steps, horizon, 10)
             relative[..., dims] -= pose[:, None, dims]
             parts.append(relative)
         out["action"] = np.concatenate(parts)

@@ -73,13 +73,13 @@ class CollectConfig:
     gripper_noise: float = 0.0
     """Std (closure units, 1 = closed) of smooth noise on the executed jaw command while
     no sensor feels contact; the recorded action stays the expert's. 0 = none."""
+    gripper_pause_rate: float = 0.0
+    """Chance per step, while no sensor feels contact, that the executed jaw command
+    stalls for 1-4 steps (a jaw left short of the fruit). 0 = never."""
     speed_spread: float = SPEED_SPREAD
     """Half-width (m/s) of the per-episode spread of the expert's wrist speed around its
     default (0 = one speed). The window cannot show it, yet a policy cloned from demos
     without it failed in closed loop (`Variability`)."""
-    gripper_pause_rate: float = 0.0
-    """Chance per step, while no sensor feels contact, that the executed jaw command
-    stalls for 1-4 steps (a jaw left short of the fruit). 0 = never."""
 
 
 class SmoothNoise:
