@@ -1,9 +1,14 @@
-"""The subpackages depend one way: policy and FruitSplat never import the simulator."""
+"""The subpackages depend one way (policy and FruitSplat never import the simulator), and
+no module depends on itself through others."""
 
+import ast
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
+
+import dexfruit
 
 CHECK = """
 import sys, importlib, pkgutil
@@ -22,3 +27,72 @@ def test_package_does_not_import_the_simulator(package: str) -> None:
     )
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.strip() == "", f"{package} imports {done.stdout.strip()}"
+
+
+IMPORT_EACH_ALONE = """
+import importlib, pkgutil, sys
+import dexfruit
+names = [i.name for i in pkgutil.walk_packages(dexfruit.__path__, "dexfruit.")]
+failed = []
+for name in names:
+    for loaded in [m for m in sys.modules if m.startswith("dexfruit.")]:
+        del sys.modules[loaded]
+    try:
+        importlib.import_module(name)
+    except Exception as err:
+        failed.append(f"{name}: {type(err).__name__}: {err}")
+print(len(names))
+print("\\n".join(failed))
+"""
+
+
+def test_every_module_imports_first() -> None:
+    """Each module imports into an interpreter holding no other DexFruit module, so an
+    import circle cannot hide behind the order in which the package happens to load."""
+    done = subprocess.run([sys.executable, "-c", IMPORT_EACH_ALONE], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    count, *failures = done.stdout.strip().splitlines()
+    assert int(count) > 40
+    assert not failures, "\n".join(failures)
+
+
+def _imports(path: Path, module: str, modules: set[str]) -> set[str]:
+    """DexFruit modules that `path` imports anywhere, function bodies included."""
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join([*parts, *([node.module] if node.module else [])])
+            found.add(base)
+            found.update(f"{base}.{alias.name}" for alias in node.names)
+    return {name for name in found & modules if name != module}
+
+
+def test_no_import_circle_even_inside_functions() -> None:
+    """A circle closed by an import inside a function still imports today, and breaks the
+    day someone moves that import to the top: the static graph must be acyclic."""
+    source = Path(dexfruit.__file__).parent.parent
+    files = {
+        ".".join(p.relative_to(source).with_suffix("").parts).removesuffix(".__init__"): p
+        for p in source.joinpath("dexfruit").rglob("*.py")
+    }
+    graph = {m: _imports(p, m, set(files)) for m, p in files.items()}
+    done: set[str] = set()
+
+    def visit(module: str, path: list[str]) -> None:
+        if module in path:
+            raise AssertionError(
+                "import circle: " + " -> ".join([*path[path.index(module) :], module])
+            )
+        if module not in done:
+            for dependency in sorted(graph[module]):
+                visit(dependency, [*path, module])
+            done.add(module)
+
+    for module in sorted(graph):
+        visit(module, [])

@@ -24,10 +24,10 @@ from dexfruit.fruitsplat.bruise_unet import (
     train_bruise_unet,
 )
 from dexfruit.fruitsplat.cli import main as fruitsplat_main
+from dexfruit.fruitsplat.colour_masks import ColourFruitMasker
 from dexfruit.fruitsplat.errors import FruitSplatError
 from dexfruit.fruitsplat.frames import load_image
 from dexfruit.fruitsplat.masks import (
-    ColourFruitMasker,
     UnetBruiseMasker,
     YoloBruiseMasker,
     make_bruise_masker,

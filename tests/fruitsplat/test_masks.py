@@ -8,11 +8,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from dexfruit.fruitsplat.colour_masks import ColourFruitMasker, DiscolourationBruiseMasker
 from dexfruit.fruitsplat.errors import FruitSplatError
 from dexfruit.fruitsplat.frames import load_image
 from dexfruit.fruitsplat.masks import (
-    ColourFruitMasker,
-    DiscolourationBruiseMasker,
     compute_masks,
     make_bruise_masker,
     make_fruit_masker,

@@ -33,9 +33,9 @@ from torch import nn
 from tqdm import tqdm
 
 from dexfruit.fruitsplat.bruise_model import bruise_mask_path
+from dexfruit.fruitsplat.colour_masks import ColourFruitMasker
 from dexfruit.fruitsplat.errors import FruitSplatError
 from dexfruit.fruitsplat.frames import load_image
-from dexfruit.fruitsplat.masks import ColourFruitMasker
 from dexfruit.fruitsplat.ply import atomic_output
 
 WEIGHTS = "bruise_unet.safetensors"
