@@ -17,7 +17,8 @@ from safetensors.torch import load_file
 
 from dexfruit.data import EpisodeStore, KeySpec, StoreConfig
 from dexfruit.data.sampler import window_steps
-from dexfruit.policy.checkpoint import CheckpointError, load_model
+from dexfruit.policy import checkpoint as checkpoint_module
+from dexfruit.policy.checkpoint import CheckpointError, load_model, save_checkpoint
 from dexfruit.policy.config import PolicyConfig, cpu_config, paper_config
 from dexfruit.policy.dataset import PolicyDataset
 from dexfruit.policy.inference import Policy
@@ -595,6 +596,39 @@ def test_train_checkpoint_resume_and_load(store_path: str, tmp_path) -> None:
         DiffusionPolicy.compute_loss = original  # type: ignore[method-assign]
     assert (out / "checkpoints" / "last").resolve().name == "epoch_0003"
     Policy.load(out / "checkpoints" / "last").predict(history)  # still a complete checkpoint
+
+    # A new run into the same folder is refused before anything is touched.
+    before = (out / "metrics.csv").read_bytes()
+    with pytest.raises(ValueError, match="already holds a training run"):
+        train(tiny_config(variant="touch", epochs=1), store_path, out, progress=False)
+    assert (out / "metrics.csv").read_bytes() == before
+    with pytest.raises(ValueError, match="nothing to resume"):
+        train(config, store_path, tmp_path / "empty", resume=True, progress=False)
+
+
+def test_rewriting_a_checkpoint_keeps_last_complete(store_path: str, tmp_path, monkeypatch) -> None:
+    """A kill while an epoch's checkpoint is written again (the old one being removed, or
+    the new one just renamed into place) leaves `last` naming a complete checkpoint."""
+    last = train(tiny_config(variant="touch", epochs=1), store_path, tmp_path, progress=False)
+    ckpt_dir, name = last.parent, last.resolve().name
+    model, meta = load_model(last, weights="model")
+
+    def killed(path, *args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(checkpoint_module.shutil, "rmtree", killed)
+    with pytest.raises(KeyboardInterrupt):
+        save_checkpoint(ckpt_dir, name, model, model, meta["fingerprint"], {"epoch": 0})
+    Policy.load(tmp_path)  # `last` names the staged copy, complete
+    monkeypatch.undo()
+
+    staged = ckpt_dir / f".{name}.tmp-12345"  # killed after the rename, before `last` moved back
+    (ckpt_dir / "last").unlink()
+    (ckpt_dir / "last").symlink_to(staged.name)
+    assert checkpoint_module.last_checkpoint(ckpt_dir) == ckpt_dir / name
+    Policy.load(tmp_path)
+    train(tiny_config(variant="touch", epochs=2), store_path, tmp_path, resume=True, progress=False)
+    assert (ckpt_dir / "last").resolve().name == "epoch_0002"
 
 
 def test_warm_start_copies_the_donor_weights_and_refuses_another_network(

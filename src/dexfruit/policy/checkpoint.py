@@ -7,8 +7,10 @@ Layout of one checkpoint directory::
     meta.json           variant, epoch, step, data fingerprint
     train_state.pt      optimizer, LR schedule, RNG (only what `--resume` needs)
 
-Every checkpoint is written to a temporary directory and renamed into place; ``last`` is a
-symlink swapped atomically with `os.replace`, so it always names a complete checkpoint.
+Every checkpoint is written to a staging directory and renamed into place; ``last`` is a
+symlink swapped atomically with `os.replace`, so it always names a complete checkpoint
+(`last_checkpoint` reads it). A checkpoint written again under its old name (an epoch
+re-run) is staged, ``last`` moved to the staged copy, and only then is the old one removed.
 
 `export_policy` writes the inference part alone (EMA weights, config, normaliser, meta
 with the data fingerprint): what ships in ``models/<fruit>/<variant>/``.
@@ -71,13 +73,35 @@ def save_checkpoint(
     if train_state is not None:
         torch.save(train_state, tmp / "train_state.pt")
     if final.exists():
+        _point_last(root, tmp.name)  # `last` may name `final`: keep it on a complete copy
         shutil.rmtree(final)
     os.replace(tmp, final)
+    _point_last(root, name)
+    return final
+
+
+def _point_last(root: Path, name: str) -> None:
     link = root / f".{LAST}.tmp-{os.getpid()}"
     link.unlink(missing_ok=True)
     link.symlink_to(name)
     os.replace(link, root / LAST)
-    return final
+
+
+def last_checkpoint(directory: str | Path) -> Path:
+    """The checkpoint ``directory/last`` names, resolved.
+
+    A kill between renaming a re-written checkpoint's staging directory into place and
+    moving ``last`` back to it leaves ``last`` naming the staging directory, which by then
+    is the checkpoint under its own name: that one is returned.
+    """
+    link = Path(directory) / LAST
+    target = link.resolve()
+    staged = target.name.startswith(".") and ".tmp-" in target.name
+    if not target.exists() and staged:
+        target = target.with_name(target.name[1:].rpartition(".tmp-")[0])
+    if not target.exists():
+        raise CheckpointError(f"{link} names no checkpoint ({target} is missing)")
+    return target
 
 
 def read_meta(path: str | Path) -> dict[str, Any]:
@@ -127,9 +151,9 @@ def export_policy(source: str | Path, out: str | Path) -> Path:
 def resolve_checkpoint(path: str | Path) -> Path:
     """A checkpoint directory itself, or a training run's ``checkpoints/last``."""
     path = Path(path)
-    last = path / "checkpoints" / "last"
-    if not (path / "meta.json").is_file() and last.exists():
-        return last.resolve()
+    last = path / "checkpoints" / LAST
+    if not (path / "meta.json").is_file() and last.is_symlink():
+        return last_checkpoint(last.parent)
     return path
 
 

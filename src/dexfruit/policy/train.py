@@ -33,6 +33,7 @@ from tqdm import tqdm
 from dexfruit.policy.checkpoint import (
     LAST,
     CheckpointError,
+    last_checkpoint,
     load_model,
     load_train_state,
     read_meta,
@@ -227,6 +228,13 @@ def train(
     """
     out = Path(out_dir)
     ckpt_dir = out / "checkpoints"
+    if not resume and any((out / name).exists() for name in ("checkpoints", "metrics.csv")):
+        raise ValueError(
+            f"{out} already holds a training run; pass --resume to continue it, or choose "
+            "another --out (nothing was changed)"
+        )
+    if resume and not (ckpt_dir / LAST).is_symlink():
+        raise ValueError(f"nothing to resume: {ckpt_dir / LAST} does not exist")
     # Without a GPU, accelerate treats torchrun's processes as one-process runs unless told
     # it is on the CPU: each would train alone and all would write the same run folder.
     several = int(os.environ.get("WORLD_SIZE", "1")) > 1
@@ -258,7 +266,7 @@ def train(
         _warm_start(model, init_from)
         config.extra = {**config.extra, "init_from": str(Path(init_from).resolve())}
     if resume:
-        last = ckpt_dir / LAST
+        last = last_checkpoint(ckpt_dir)
         meta = read_meta(last)
         saved = PolicyConfig.load(last / "config.json")
         _check_resumable(saved, config)
@@ -270,7 +278,7 @@ def train(
         start_epoch = int(meta["epoch"]) + 1
     ema = EMA(model, config)
     if state is not None:
-        ema.model.load_state_dict(load_file(ckpt_dir / LAST / "ema.safetensors"))
+        ema.model.load_state_dict(load_file(last / "ema.safetensors"))
         ema.step = int(state["ema_step"])
 
     optimizer = torch.optim.AdamW(
