@@ -1,5 +1,6 @@
 """The command-line contract: names, keys and error messages users rely on."""
 
+import argparse
 import json
 import subprocess
 import sys
@@ -9,6 +10,7 @@ import pytest
 from PIL import Image
 
 from dexfruit.cli import main
+from dexfruit.console import DEBUG_ENV, run_command
 from dexfruit.sim.densetact import DenseTactConfig, DenseTactSensor, sphere_indentation
 
 
@@ -113,3 +115,22 @@ def test_tactile_energy_refuses_images_of_different_sizes(tmp_path):
         main(
             ["tactile", "energy", "--reference", str(tmp_path / "bad.png"), str(tmp_path / "a.png")]
         )
+
+
+def test_errors_reach_the_user_as_one_line(tmp_path, capsys, monkeypatch) -> None:
+    """A bad path is a message naming it; a bug says it is one; DEXFRUIT_DEBUG shows the
+    traceback instead."""
+    monkeypatch.delenv(DEBUG_ENV, raising=False)
+    missing = tmp_path / "nowhere.zarr"
+    assert main(["data", "merge", str(tmp_path / "m.zarr"), str(missing)]) != 0
+    err = capsys.readouterr().err
+    assert str(missing) in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+    def broken(args):
+        raise KeyError("oops")
+
+    assert run_command(broken, argparse.Namespace(), "dexfruit") == 2
+    assert "unexpected KeyError" in capsys.readouterr().err
+    monkeypatch.setenv(DEBUG_ENV, "1")
+    with pytest.raises(KeyError):
+        run_command(broken, argparse.Namespace(), "dexfruit")

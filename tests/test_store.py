@@ -282,6 +282,25 @@ def test_merge_stores(tmp_path: Path, store: EpisodeStore) -> None:
         merge_stores([store.path, other.path], tmp_path / "x.zarr")
 
 
+def test_merge_never_touches_an_input_or_an_output_it_may_not_replace(
+    tmp_path: Path, store: EpisodeStore
+) -> None:
+    with EpisodeStore.create(tmp_path / "b.zarr", make_config()) as other:
+        other.append_episode(*make_episode(10))
+    for out in (store.path, tmp_path / "b.zarr"):  # an input is also the output
+        with pytest.raises(ValueError, match="also one of its inputs"):
+            merge_stores([store.path, tmp_path / "b.zarr"], out, overwrite=True)
+    assert EpisodeStore.open(store.path).n_episodes == 3
+    assert EpisodeStore.open(tmp_path / "b.zarr").n_episodes == 1
+    merge_stores([tmp_path / "b.zarr"], tmp_path / "m.zarr")
+    with pytest.raises(FileExistsError, match="--overwrite"):
+        merge_stores([store.path], tmp_path / "m.zarr")
+    assert EpisodeStore.open(tmp_path / "m.zarr").n_episodes == 1
+    assert merge_stores([store.path], tmp_path / "m.zarr", overwrite=True) == 3
+    assert EpisodeStore.open(tmp_path / "m.zarr").n_episodes == 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.zarr", "m.zarr", store.path.name]
+
+
 # -- crash safety: real SIGKILLs --------------------------------------------------------
 
 WRITER = """

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from dexfruit import __version__, use_passive_openmp_waiting
+from dexfruit.console import run_command
 
 FRUITS = ("strawberry", "tomato", "blackberry")
 SIZES = ("small", "medium", "large")
@@ -512,11 +513,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        return args.func(args)
-    except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    return run_command(args.func, args, "dexfruit")
 
 
 if __name__ == "__main__":

@@ -678,11 +678,17 @@ def merge_stores(inputs: Sequence[str | Path], out: str | Path, *, overwrite: bo
     """Copy every episode of ``inputs`` (in order) into a new store ``out``; return E.
 
     The inputs must agree on format version, schema (keys, dtypes, image sizes) and
-    control rate. Each copied episode is committed on its own, so an interrupted merge
-    leaves a valid, shorter store.
+    control rate. The merged store is built beside ``out`` and moved into place only when
+    complete, so an interrupted merge leaves ``out`` (new or, with ``overwrite``, old)
+    untouched.
     """
     if not inputs:
         raise ValueError("merge_stores needs at least one input store")
+    out = Path(out)
+    if any(Path(p).resolve() == out.resolve() for p in inputs):
+        raise ValueError(f"the merge output {out} is also one of its inputs; choose a new path")
+    if out.exists() and not overwrite:
+        raise FileExistsError(f"{out} exists; pass --overwrite (overwrite=True) to replace it")
     stores = [EpisodeStore.open(p, mode="r") for p in inputs]
     first = stores[0]
     for other in stores[1:]:
@@ -701,14 +707,21 @@ def merge_stores(inputs: Sequence[str | Path], out: str | Path, *, overwrite: bo
         extra_keys=config.extra_keys,
         attrs={**config.attrs, "merged_from": [str(s.path) for s in stores]},
     )
-    with EpisodeStore.create(out, config, overwrite=overwrite) as merged:
+    building = out.with_name(f".{out.name}.merging-{os.getpid()}")
+    with EpisodeStore.create(building, config, overwrite=True) as merged:
         copied = [k for k in first.keys if k not in COMPUTED_KEYS]
         for store in stores:
             for i in range(store.n_episodes):
                 info = store.episode_info(i)
                 info.setdefault("source_store", str(store.path))
                 merged.append_episode(store.get_episode(i, copied), store.references(i), info)
-        return merged.n_episodes
+        n_episodes = merged.n_episodes
+    old = out.with_name(f".{out.name}.replaced-{os.getpid()}")
+    if out.exists():
+        os.replace(out, old)
+    os.replace(building, out)
+    shutil.rmtree(old, ignore_errors=True)
+    return n_episodes
 
 
 def _check_compatible(a: EpisodeStore, b: EpisodeStore) -> None:

@@ -9,6 +9,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from dexfruit import __version__
+from dexfruit.console import run_command
 from dexfruit.fruitsplat.errors import FruitSplatError
 
 
@@ -224,11 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        return args.func(args)
-    except FruitSplatError as error:
-        print(f"fruitsplat: error: {error}", file=sys.stderr)
-        return 2
+    return run_command(args.func, args, "fruitsplat", expected=(FruitSplatError,))
 
 
 if __name__ == "__main__":
