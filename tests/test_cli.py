@@ -66,6 +66,15 @@ def test_rollout_writes_a_video(tmp_path):
     assert code == 0 and video.stat().st_size > 10_000
 
 
+@pytest.mark.parametrize("name", ["ep.avi", "a_file/ep.gif", "."])
+def test_a_bad_video_path_fails_before_any_episode(tmp_path, capsys, monkeypatch, name):
+    (tmp_path / "a_file").write_text("not a folder")
+    monkeypatch.setattr("dexfruit.evaluation.rollout.PickPlaceEnv", None)  # never reached
+    assert main(["rollout", "--episodes", "1", "--video", str(tmp_path / name)]) == 2
+    err = capsys.readouterr().err
+    assert "video" in err and str(tmp_path / name) in err and "Traceback" not in err
+
+
 def test_bad_size_is_a_clear_error(capsys):
     code = main(["rollout", "--fruit", "tomato", "--size", "large", "--episodes", "1"])
     assert code == 2

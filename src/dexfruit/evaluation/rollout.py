@@ -11,6 +11,7 @@ as the paper's protocol does (25-50 trials per fruit).
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -123,6 +124,8 @@ def run_rollouts(
     """
     if config.episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {config.episodes}")
+    if video_path is not None:
+        check_video_path(video_path)
     env = PickPlaceEnv(
         fruit=config.fruit,
         size=config.size,
@@ -204,6 +207,26 @@ def run_rollouts(
         "steps_per_second": steps / step_time if step_time > 0 else 0.0,
         "episodes": episodes,
     }
+
+
+VIDEO_SUFFIXES = (".gif", ".mp4")
+
+
+def check_video_path(path: str | Path) -> Path:
+    """Refuse a video path that could not be written, before any episode runs (a bad
+    path found after the last episode would lose every metric)."""
+    path = Path(path)
+    if path.suffix.lower() not in VIDEO_SUFFIXES:
+        raise ValueError(f"video {path}: the name must end in one of {', '.join(VIDEO_SUFFIXES)}")
+    if path.is_dir():
+        raise ValueError(f"video {path} is a directory; name a file in it, e.g. {path / 'run.mp4'}")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ValueError(f"video {path}: cannot create its folder ({err})") from err
+    if not os.access(path.parent, os.W_OK):
+        raise ValueError(f"video {path}: its folder {path.parent} is not writable")
+    return path
 
 
 def write_video(path: str | Path, frames: list[np.ndarray], fps: float) -> None:
