@@ -128,7 +128,7 @@ def main() -> None:
             done = finished_run(run_dir, run_config) if args.resume else None
             if done is None:
                 started = time.perf_counter()
-                run(scan / "images", run_dir, run_config, progress=False)
+                run(scan / "images", run_dir, run_config, progress=False, overwrite=True)
                 seconds = time.perf_counter() - started
             else:
                 seconds = sum(done["timings_s"].values())

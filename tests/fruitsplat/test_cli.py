@@ -109,6 +109,19 @@ def test_corrupt_video_fails_clearly_without_a_result(
     assert not (tmp_path / "out" / "report.json").exists()
     assert not (tmp_path / "out" / "splat.ply").exists()
 
+    # Into a folder holding an earlier run: refused without --overwrite; with it, the
+    # failed run puts the earlier results back untouched.
+    earlier = {name: f"earlier {name}" for name in ("report.json", "splat.ply", "index.html")}
+    for name, text in earlier.items():
+        (tmp_path / "out" / name).write_text(text)
+    code, _, err = _run(["run", str(video), "--out", str(tmp_path / "out"), "--quick"], capsys)
+    assert code == 2 and "--overwrite" in err
+    argv = ["run", str(video), "--out", str(tmp_path / "out"), "--quick", "--overwrite"]
+    code, _, err = _run(argv, capsys)
+    assert code == 2 and "broken.mp4" in err
+    assert {n: (tmp_path / "out" / n).read_text() for n in earlier} == earlier
+    assert not list((tmp_path / "out").glob("*.previous"))
+
 
 def test_video_without_fruit_fails_clearly(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]

@@ -35,7 +35,9 @@ def _run(args: argparse.Namespace) -> int:
         train=train,
         thresholds=BruiseThresholds(fruit=args.fruit_threshold, bruise=args.bruise_threshold),
     )
-    report = run(args.input, args.out, config, progress=not args.no_progress)
+    report = run(
+        args.input, args.out, config, progress=not args.no_progress, overwrite=args.overwrite
+    )
     keys = ("bruise_pct", "bruise_pct_area", "n_gaussians", "psnr")
     if args.json:
         print(json.dumps({k: report[k] for k in keys} | {"out": str(args.out)}, indent=2))
@@ -123,6 +125,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("input", type=Path, help="a video (mp4/mov/avi/mkv) or a folder of frames")
     run.add_argument("--out", type=Path, required=True, help="run folder")
+    run.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the results of an earlier run in --out (kept if this run fails)",
+    )
     run.add_argument("--poses", type=Path, help="known poses (nerfstudio transforms.json)")
     run.add_argument("--steps", type=int, help="training steps (default 10000; --quick 2000)")
     run.add_argument("--quick", action="store_true", help="the CPU setting: 160 px, 2000 steps")

@@ -1,13 +1,16 @@
 """`fruitsplat run`: video or frames -> poses -> masks -> splat -> PLY + bruise report.
 
 Each stage writes into the run folder (frames/, masks/, sfm/, transforms.json), so a user
-can inspect or replace any of them. `report.json` and `splat.ply` are written last and
-removed first: a run that fails leaves no result that looks like one.
+can inspect or replace any of them. `report.json`, `splat.ply` and `index.html` are
+written last. A folder that already holds them is refused unless ``overwrite``; then the
+earlier results are set aside and put back if the new run fails, so a failed run loses
+nothing and leaves no result that looks like its own.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -133,14 +136,45 @@ def holdout_split(items: list[T], holdout_every: int) -> tuple[list[T], list[T]]
     return [x for i, x in enumerate(items) if i % holdout_every != holdout_every // 2], held
 
 
-def run(source: Path, out: Path, config: RunConfig, progress: bool = True) -> dict[str, Any]:
-    """The whole pipeline; returns the report written to `out/report.json`."""
+RESULTS = ("report.json", "splat.ply", "index.html")
+"""A run's results, written last (`run`): a folder holding them holds a finished run."""
+
+
+def run(
+    source: Path, out: Path, config: RunConfig, progress: bool = True, overwrite: bool = False
+) -> dict[str, Any]:
+    """The whole pipeline; returns the report written to `out/report.json`.
+
+    An ``out`` holding an earlier run's results is refused unless ``overwrite``.
+    """
     source, out = Path(source), Path(out)
     if not source.exists():
         raise FruitSplatError(f"{source} does not exist (give a video or a folder of frames)")
+    finished = [name for name in RESULTS if (out / name).exists()]
+    if finished and not overwrite:
+        raise FruitSplatError(
+            f"{out} holds an earlier run ({finished[0]}); pass --overwrite to replace it, "
+            "or choose another --out (nothing was changed)"
+        )
+    earlier = [out / name for name in (*RESULTS, "config.json") if (out / name).exists()]
     out.mkdir(parents=True, exist_ok=True)
-    for stale in ("report.json", "splat.ply", "index.html"):
-        (out / stale).unlink(missing_ok=True)
+    kept = [path.with_name(path.name + ".previous") for path in earlier]
+    for path, previous in zip(earlier, kept, strict=True):
+        os.replace(path, previous)
+    try:
+        report = _run(source, out, config, progress)
+    except BaseException:
+        for name in (*RESULTS, "config.json"):
+            (out / name).unlink(missing_ok=True)
+        for path, previous in zip(earlier, kept, strict=True):
+            os.replace(previous, path)
+        raise
+    for previous in kept:
+        previous.unlink()
+    return report
+
+
+def _run(source: Path, out: Path, config: RunConfig, progress: bool) -> dict[str, Any]:
     (out / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
     timings: dict[str, float] = {}
     started = time.perf_counter()
