@@ -678,3 +678,9 @@ def test_warm_start_may_switch_the_gate(store_path: str, tmp_path) -> None:
         assert any(k.startswith("gate.") for k in weights) == (gate == "learned")
         back = tiny_config(epochs=1, lr=0.0, warmup_steps=0)
         train(back, store_path, tmp_path / f"{gate}-image", progress=False, init_from=last)
+
+
+@pytest.mark.parametrize("field", ["epochs", "batch_size"])
+def test_a_run_that_could_not_train_is_refused(field: str) -> None:
+    with pytest.raises(ValueError, match="at least 1"):
+        cpu_config(**{field: 0})

@@ -125,6 +125,10 @@ class PolicyConfig:
             raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
         if self.gate not in GATES:
             raise ValueError(f"gate must be one of {GATES}, got {self.gate!r}")
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ValueError(
+                f"epochs and batch_size must be at least 1, got {self.epochs} and {self.batch_size}"
+            )
         if not 1 <= self.n_obs_steps <= self.horizon or self.n_action_steps < 1:
             raise ValueError("need 1 <= n_obs_steps <= horizon and n_action_steps >= 1")
         if self.n_obs_steps - 1 + self.n_action_steps > self.horizon:

@@ -20,6 +20,8 @@ rendered depth, independently of any reconstruction method.
 from __future__ import annotations
 
 import json
+import os
+import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -51,6 +53,18 @@ class ScanConfig:
     elevation_deg: tuple[float, float] = (-20.0, 35.0)
     """The orbit's lowest and highest elevation; it rises and falls twice per turn."""
     backdrop_rgb: tuple[float, float, float] = (0.92, 0.92, 0.9)
+
+    def __post_init__(self) -> None:
+        if self.frames < MIN_FRAMES:
+            raise ValueError(f"a scan needs at least {MIN_FRAMES} frames, got {self.frames}")
+        if self.size < MIN_SIZE:
+            raise ValueError(f"scan images must be at least {MIN_SIZE} px, got {self.size}")
+
+
+MIN_FRAMES = 3
+"""Fewest views from which a reconstruction can triangulate anything."""
+MIN_SIZE = 32
+"""Smallest image side (px) on which a fruit still covers more than a few pixels."""
 
 
 def damaging_grasps(env: PickPlaceEnv, n: int, extra_mm: float = 6.0) -> None:
@@ -257,10 +271,31 @@ def scan_fruit(
     config: ScanConfig | None = None,
     progress: bool = True,
 ) -> dict:
-    """Draw a fruit (seeded), optionally damage it with `grasps` over-squeezes, scan it."""
+    """Draw a fruit (seeded), optionally damage it with `grasps` over-squeezes, scan it.
+
+    The scan is rendered beside ``out`` and moved into place when complete; an ``out``
+    that already holds files is refused (old and new frames must never mix).
+    """
+    out = Path(out)
+    if grasps < 0:
+        raise ValueError(f"grasps must be 0 or more, got {grasps}")
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ValueError(f"{out} is not empty; scan into a new folder")
+    config = config or ScanConfig()
     env = PickPlaceEnv(fruit=fruit, size=size, image_size=32, tactile_size=48)
     env.reset(seed=seed)
     damaging_grasps(env, grasps)
-    truth = render_scan(env.world, Path(out), config or ScanConfig(), progress)
-    env.close()
+    staging = out.with_name(f".{out.name}.scanning-{os.getpid()}")
+    shutil.rmtree(staging, ignore_errors=True)
+    staging.mkdir(parents=True)
+    try:
+        truth = render_scan(env.world, staging, config, progress)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    finally:
+        env.close()
+    if out.exists():
+        out.rmdir()  # empty, checked above
+    os.replace(staging, out)
     return truth
