@@ -58,14 +58,7 @@ class GraspConfig:
     """Motion parameters shared by both controllers."""
 
     speed: float = 0.12
-    """Top wrist speed between waypoints (m/s)."""
-    homing_time: float = 0.25
-    """Near a waypoint the wrist slows in proportion to the distance left (speed = distance
-    / homing_time, at least `min_speed`), as a hand homes in on a target: the stop then has
-    no kink for a cloned policy to overshoot (at a constant 0.12 m/s one step too many
-    went 12 mm past the grasp point). 0 = constant speed up to the waypoint."""
-    min_speed: float = 0.01
-    """Slowest homing speed (m/s), so that a waypoint is reached in finite time."""
+    """Wrist speed between waypoints (m/s)."""
     hover: float = 0.06
     """Height above the grasp point to approach from and to lift to (m)."""
     close_speed: float = 0.008
@@ -182,14 +175,9 @@ class TactileGrasp:
         return float(np.clip(1.0 - width / self.max_opening, 0.0, 1.0))
 
     def _move(self, goal: np.ndarray, dt: float) -> bool:
-        """Step the wrist target towards `goal`; True once it is there."""
-        c = self.config
         delta = goal - self.target
         dist = float(np.linalg.norm(delta))
-        speed = (
-            c.speed if c.homing_time <= 0 else min(c.speed, max(c.min_speed, dist / c.homing_time))
-        )
-        step = speed * dt
+        step = self.config.speed * dt
         self.target = goal.copy() if dist <= step else self.target + delta * step / dist
         return dist <= step
 
