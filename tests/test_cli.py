@@ -114,16 +114,44 @@ def test_tactile_energy_detects_contact_on_image_files(tmp_path, depth_mm, conta
     assert result["contact"] is contact and result["tau"] == 500.0
 
 
-def test_tactile_energy_refuses_images_of_different_sizes(tmp_path):
+def test_tactile_energy_refuses_images_of_different_sizes(tmp_path, capsys):
     Image.fromarray(np.zeros((64, 64, 3), np.uint8)).save(tmp_path / "a.png")
     Image.fromarray(np.zeros((32, 64, 3), np.uint8)).save(tmp_path / "b.png")
-    with pytest.raises(SystemExit, match="same sensor at the same resolution"):
-        main(["tactile", "energy", "--reference", str(tmp_path / "a.png"), str(tmp_path / "b.png")])
+    argv = ["tactile", "energy", "--reference", str(tmp_path / "a.png"), str(tmp_path / "b.png")]
+    assert main(argv) == 2
+    assert "same sensor at the same resolution" in capsys.readouterr().err
     (tmp_path / "bad.png").write_bytes(b"not a png")
-    with pytest.raises(SystemExit, match="cannot read image"):
-        main(
-            ["tactile", "energy", "--reference", str(tmp_path / "bad.png"), str(tmp_path / "a.png")]
-        )
+    argv = ["tactile", "energy", "--reference", str(tmp_path / "bad.png"), str(tmp_path / "a.png")]
+    assert main(argv) == 2
+    assert "cannot read image" in capsys.readouterr().err
+    Image.fromarray(np.zeros((1, 1, 3), np.uint8)).save(tmp_path / "dot.png")
+    argv = [
+        "tactile",
+        "energy",
+        "--reference",
+        str(tmp_path / "dot.png"),
+        str(tmp_path / "dot.png"),
+    ]
+    assert main(argv) == 2
+    assert "too small for a sensor frame" in capsys.readouterr().err
+
+
+def test_16_bit_grey_sensor_frames_keep_their_contact(tmp_path, capsys):
+    """A machine-vision camera's 16-bit grey frames: a press must read as contact, as the
+    same frames in 8 bits do (converting 16-bit values directly saturates them at 255)."""
+    rng = np.random.default_rng(0)
+    reference = rng.integers(20000, 30000, (96, 96)).astype(np.uint16)
+    pressed = reference.copy()
+    pressed[30:60, 30:60] += 8000
+    for name, image in (("ref", reference), ("press", pressed)):
+        Image.fromarray(image).save(tmp_path / f"{name}16.png")
+        Image.fromarray(np.round(image / 257).astype(np.uint8)).save(tmp_path / f"{name}8.png")
+    energies = []
+    for bits in (16, 8):
+        argv = ["tactile", "energy", "--reference", str(tmp_path / f"ref{bits}.png")]
+        assert main([*argv, str(tmp_path / f"press{bits}.png"), "--json"]) == 0
+        energies.append(json.loads(capsys.readouterr().out))
+    assert energies[0]["contact"] and energies[0]["energy"] == energies[1]["energy"]
 
 
 def test_errors_reach_the_user_as_one_line(tmp_path, capsys, monkeypatch) -> None:

@@ -83,20 +83,12 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _tactile_energy(args: argparse.Namespace) -> int:
-    import numpy as np
-    from PIL import Image
+    from dexfruit.tactile import TAU, contact_energy, difference_image, read_sensor_image
 
-    from dexfruit.tactile import TAU, contact_energy, difference_image
-
-    images = []
-    for path in (args.reference, args.frame):
-        try:
-            images.append(np.asarray(Image.open(path).convert("RGB")))
-        except (OSError, ValueError) as err:
-            raise SystemExit(f"error: cannot read image {path}: {err}") from err
+    images = [read_sensor_image(path) for path in (args.reference, args.frame)]
     if images[0].shape != images[1].shape:
-        raise SystemExit(
-            f"error: reference is {images[0].shape[1]}x{images[0].shape[0]} but frame is "
+        raise ValueError(
+            f"reference is {images[0].shape[1]}x{images[0].shape[0]} but frame is "
             f"{images[1].shape[1]}x{images[1].shape[0]}; both must come from the same sensor "
             "at the same resolution"
         )

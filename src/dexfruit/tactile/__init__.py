@@ -7,6 +7,7 @@ from dexfruit.tactile.preprocessing import (
     contact_energy,
     difference_image,
     in_contact,
+    read_sensor_image,
     tactile_energy,
     to_gray,
 )
@@ -18,6 +19,7 @@ __all__ = [
     "contact_energy",
     "difference_image",
     "in_contact",
+    "read_sensor_image",
     "tactile_energy",
     "to_gray",
 ]

@@ -91,3 +91,37 @@ def tactile_energy(
 ) -> np.ndarray | float:
     """Contact energy of ``frame`` against ``reference`` (float for one image pair)."""
     return contact_energy(difference_image(frame, reference, gain))
+
+
+MIN_SENSOR_SIDE = 16
+"""Smallest sensor image side (px) taken as a frame: below it, an image is a mistake."""
+
+
+def read_sensor_image(path) -> np.ndarray:
+    """A DenseTact frame from an image file as uint8 (H, W, 3), the form every function
+    here takes.
+
+    16-bit grey images (common from machine-vision cameras) are scaled to 8 bits (value
+    / 257, so full range maps to full range); converting them directly would saturate a
+    pressed sensor at 255 and read "no contact". Raises ValueError naming the file when
+    it cannot be read or is smaller than `MIN_SENSOR_SIDE`.
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as image:
+            if image.mode.startswith("I;16") or image.mode == "I":
+                grey = np.asarray(image, dtype=np.float64)
+                if grey.max(initial=0) > 65535 or grey.min(initial=0) < 0:
+                    raise ValueError(f"{path}: {image.mode} values outside 16 bits")
+                rgb = np.repeat(np.round(grey / 257.0).astype(np.uint8)[..., None], 3, -1)
+            else:
+                rgb = np.asarray(image.convert("RGB"))
+    except (OSError, UnidentifiedImageError) as err:
+        raise ValueError(f"cannot read image {path}: {err}") from err
+    if min(rgb.shape[:2]) < MIN_SENSOR_SIDE:
+        raise ValueError(
+            f"{path} is {rgb.shape[1]}x{rgb.shape[0]} px: too small for a sensor frame "
+            f"(at least {MIN_SENSOR_SIDE} px a side)"
+        )
+    return rgb
