@@ -17,6 +17,7 @@ import pytest
 import zarr
 
 from dexfruit import __version__
+from dexfruit.cli import main
 from dexfruit.data.store import (
     FORMAT,
     EpisodeStore,
@@ -231,6 +232,32 @@ def test_validate_store_names_the_problem(store: EpisodeStore, how: str, message
         validate_store(store.path)
     with pytest.raises(StoreError, match=message):
         EpisodeStore.open(store.path)
+
+
+def test_validate_finds_deleted_and_truncated_chunks(store: EpisodeStore, capsys) -> None:
+    """A deleted chunk reads back as zeros and a truncated one fails only when decoded:
+    validation names both, and training refuses the first before it starts."""
+    store.close()
+    chunks = sorted(p for p in (store.path / "data" / "wrist_rgb").rglob("*") if p.is_file())
+    chunks = [p for p in chunks if p.name != "zarr.json"]
+    truncated = chunks[7]
+    truncated.write_bytes(truncated.read_bytes()[:10])
+    validate_store(store.path)  # the file is there: only reading finds it
+    with pytest.raises(StoreError, match=r"data/wrist_rgb frames 0-11 cannot be read"):
+        validate_store(store.path, read=True)
+    assert main(["data", "validate", str(store.path)]) == 1
+    assert "cannot be read" in capsys.readouterr().err
+    chunks[3].unlink()
+    with pytest.raises(StoreError, match="data/wrist_rgb is missing 1 of the 12 chunks"):
+        validate_store(store.path)
+    assert main(["data", "validate", "--quick", str(store.path)]) == 1
+    assert "missing 1 of the 12 chunks" in capsys.readouterr().err
+    from dexfruit.policy.config import cpu_config  # torch: only this test needs it
+    from dexfruit.policy.train import train
+
+    with pytest.raises(StoreError, match="missing 1 of the 12 chunks"):
+        train(cpu_config(), store.path, store.path.parent / "run", progress=False)
+    assert not (store.path.parent / "run").exists()
 
 
 def test_validate_store_rejects_non_stores(tmp_path: Path) -> None:

@@ -192,7 +192,7 @@ def _data(args: argparse.Namespace) -> int:
                 for key, spec in info["keys"].items():
                     print(f"  data/{key}: {spec['dtype']} {tuple(spec['shape'])}")
         elif args.data_command == "validate":
-            validate_store(args.path, require_episodes=True)
+            validate_store(args.path, require_episodes=True, read=not args.quick, progress=True)
             print(f"{args.path}: OK")
         elif args.data_command == "merge":
             n = merge_stores(args.inputs, args.out, overwrite=args.overwrite)
@@ -439,8 +439,15 @@ def build_parser() -> argparse.ArgumentParser:
     d = dsub.add_parser("info", help="episodes, frames, keys and size of a store")
     d.add_argument("path")
     d.add_argument("--json", action="store_true")
-    d = dsub.add_parser("validate", help="check a store is complete and consistent")
+    d = dsub.add_parser(
+        "validate", help="check a store is complete and consistent, reading every chunk"
+    )
     d.add_argument("path")
+    d.add_argument(
+        "--quick",
+        action="store_true",
+        help="check the layout and that every chunk file exists, without decoding the data",
+    )
     d = dsub.add_parser("merge", help="merge stores with the same schema into a new one")
     d.add_argument("out")
     d.add_argument("inputs", nargs="+")

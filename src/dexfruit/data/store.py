@@ -30,6 +30,7 @@ from typing import Any, Literal
 
 import numpy as np
 import zarr
+from tqdm import tqdm
 from zarr.codecs import BloscCodec
 from zarr.core.buffer import Buffer
 from zarr.storage import LocalStore
@@ -638,16 +639,54 @@ def _recover(
         )
 
 
-def validate_store(path: str | Path, *, require_episodes: bool = False) -> None:
+NEVER_ZERO_KEYS = (*IMAGE_KEYS, "pose", "action")
+"""Keys no valid chunk of frames fills with zeros (images; poses and actions hold a
+rotation's unit vectors), so a missing chunk of theirs is a lost file."""
+
+
+def validate_store(
+    path: str | Path, *, require_episodes: bool = False, read: bool = False, progress: bool = False
+) -> None:
     """Raise `StoreError` naming the problem if ``path`` is not a consistent episode store.
 
+    Checks the layout and that every chunk holding committed frames of `NEVER_ZERO_KEYS`
+    exists (zarr reads a deleted chunk back as zeros, which would train a policy on zero
+    actions; it also never writes a chunk that is all zeros, so other keys, such as a
+    bruise fraction that stayed 0, cannot be checked this way); with ``read``, also
+    decodes every committed chunk (a truncated chunk fails only there).
     A trailing half-written episode (left by a crash) is not an error: readers ignore it
     and the next writer truncates it.
     """
     path = Path(path)
-    _, ends, _ = _check_layout(_read_group(path, "r"), path)
+    root = _read_group(path, "r")
+    schema, ends, _ = _check_layout(root, path)
     if require_episodes and ends.size == 0:
         raise StoreError(f"{path}: the store has no episodes")
+    n_frames = int(ends[-1]) if ends.size else 0
+    arrays = {key: root[f"data/{key}"] for key in schema}
+    for key in NEVER_ZERO_KEYS:
+        array = arrays[key]
+        needed = -(-n_frames // array.chunks[0])
+        if array.nchunks_initialized < needed:
+            raise StoreError(
+                f"{path}: data/{key} is missing {needed - array.nchunks_initialized} of the "
+                f"{needed} chunks that hold its {n_frames} committed frames (deleted files?)"
+            )
+    if not read:
+        return
+    total = sum(-(-n_frames // a.chunks[0]) for a in arrays.values())
+    with tqdm(total=total, desc="validate", unit="chunk", disable=not progress) as bar:
+        for key, array in arrays.items():
+            step = array.chunks[0] * max(1, 256 // array.chunks[0])
+            for start in range(0, n_frames, step):
+                try:
+                    array[start : min(start + step, n_frames)]
+                except Exception as error:  # any codec's error: the chunk is damaged
+                    raise StoreError(
+                        f"{path}: data/{key} frames {start}-{min(start + step, n_frames) - 1} "
+                        f"cannot be read ({type(error).__name__}: {error})"
+                    ) from error
+                bar.update(-(-(min(start + step, n_frames) - start) // array.chunks[0]))
 
 
 def store_info(path: str | Path) -> dict[str, Any]:

@@ -30,6 +30,7 @@ from torch.utils.data import DataLoader
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
+from dexfruit.data import validate_store
 from dexfruit.policy.checkpoint import (
     LAST,
     CheckpointError,
@@ -246,6 +247,7 @@ def train(
         # Only gradients with a size-1 dimension are silenced; any other mismatch still shows.
         warnings.filterwarnings("ignore", message=DDP_SIZE_ONE_STRIDE_WARNING)
     device = accelerator.device
+    validate_store(data_path, require_episodes=True)  # e.g. deleted chunks read back as zeros
     fingerprint = data_fingerprint(data_path, config)
     show = progress and accelerator.is_main_process
     train_set = PolicyDataset(data_path, config, "train", progress=show)
