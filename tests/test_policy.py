@@ -684,3 +684,22 @@ def test_warm_start_may_switch_the_gate(store_path: str, tmp_path) -> None:
 def test_a_run_that_could_not_train_is_refused(field: str) -> None:
     with pytest.raises(ValueError, match="at least 1"):
         cpu_config(**{field: 0})
+
+
+def test_a_damaged_or_mismatched_checkpoint_is_named(store_path: str, tmp_path) -> None:
+    last = train(
+        tiny_config(variant="touch", epochs=1), store_path, tmp_path / "run", progress=False
+    )
+    broken = tmp_path / "broken"
+    checkpoint_module.shutil.copytree(last, broken)
+    weights = broken / "ema.safetensors"
+    weights.write_bytes(weights.read_bytes()[:100])
+    with pytest.raises(CheckpointError, match="cannot be read.*damaged"):
+        Policy.load(broken)
+    other = tmp_path / "other"
+    checkpoint_module.shutil.copytree(last, other)
+    PolicyConfig.from_dict(
+        {**PolicyConfig.load(other / "config.json").to_dict(), "kernel_size": 3}
+    ).save(other / "config.json")
+    with pytest.raises(CheckpointError, match="does not fit the network"):
+        Policy.load(other)

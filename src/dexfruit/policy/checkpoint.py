@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from dexfruit.policy.config import PolicyConfig
@@ -176,7 +177,17 @@ def load_model(
     file = path / f"{weights}.safetensors"
     if weights == "ema" and not file.is_file():
         file = path / "model.safetensors"
-    model.load_state_dict(load_file(file))
+    try:
+        state = load_file(file)
+    except (OSError, SafetensorError) as err:
+        raise CheckpointError(f"{file} cannot be read ({err}); the checkpoint is damaged") from err
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as err:  # names or shapes differ from what config.json builds
+        first = str(err).splitlines()[1].strip() if "\n" in str(err) else str(err)
+        raise CheckpointError(
+            f"{file} does not fit the network {path / 'config.json'} describes ({first})"
+        ) from err
     return model, meta
 
 
