@@ -114,6 +114,10 @@ def test_transforms_errors_say_what_is_wrong(scan, tmp_path):
     bad.write_text(json.dumps(data))  # file paths now relative to tmp_path: no images there
     with pytest.raises(FruitSplatError, match="60 of 60 images"):
         read_transforms(bad)
+    data["frames"][2]["transform_matrix"][0][3] = float("nan")  # json writes NaN as NaN
+    bad.write_text(json.dumps(data))
+    with pytest.raises(FruitSplatError, match="frame 2 .*frame_00002.png.*NaN"):
+        read_transforms(bad)
 
 
 def _umeyama(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:

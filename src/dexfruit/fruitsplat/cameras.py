@@ -98,6 +98,12 @@ def read_transforms(path: Path) -> list[Camera]:
             raise FruitSplatError(
                 f"frame {i} of {path}: transform_matrix has shape {c2w.shape}, expected 4x4"
             )
+        numbers = [merged[k] for k in _INTRINSIC_KEYS]
+        if not (np.isfinite(c2w).all() and np.isfinite(np.asarray(numbers, np.float64)).all()):
+            raise FruitSplatError(
+                f"frame {i} of {path} ({merged['file_path']}): its transform_matrix or "
+                "intrinsics hold NaN or infinity; fix or drop that frame"
+            )
         image_path = path.parent / merged["file_path"]
         if not image_path.is_file():
             missing.append(str(merged["file_path"]))
