@@ -63,6 +63,9 @@ def test_run_with_known_poses_then_compare(
         assert report["psnr"] > 15.0
         assert (runs[name] / "index.html").exists()
         assert (runs[name] / "masks" / "fruit").is_dir()
+    mixed = ["run", str(scans["fresh"] / "images"), "--out", str(tmp_path / "mixed"), "--quick"]
+    code, _, err = _run([*mixed, "--poses", str(scans["damaged"] / "transforms.json")], capsys)
+    assert code == 2 and "is not in" in err  # the poses file's frames are another scan's
     code, out, err = _run(["compare", str(runs["fresh"]), str(runs["damaged"]), "--json"], capsys)
     assert code == 0, err
     result = json.loads(out)

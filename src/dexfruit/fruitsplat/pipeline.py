@@ -76,9 +76,27 @@ def _scaled(camera: Camera, image_path: Path, height: int, width: int) -> Camera
     return Camera(camera.name, image_path, k, width, height, camera.c2w)
 
 
-def _known_pose_frames(poses: Path, frames_dir: Path, max_size: int | None) -> list[Camera]:
-    """Copy (and downscale) the frames a transforms.json lists; cameras follow the copies."""
+def _known_pose_frames(
+    source: Path, poses: Path, frames_dir: Path, max_size: int | None
+) -> list[Camera]:
+    """Copy (and downscale) the frames a transforms.json lists; cameras follow the copies.
+
+    The frames must be the ones in ``source``, so that the report's source is what was
+    reconstructed.
+    """
     cameras = read_transforms(poses)
+    outside = [
+        c.image_path for c in cameras if not c.image_path.resolve().is_relative_to(source.resolve())
+    ]
+    if not source.is_dir() or outside:
+        raise FruitSplatError(
+            f"with --poses, INPUT must be the folder of the frames {poses} lists, but "
+            + (
+                f"{source} is not a folder"
+                if not source.is_dir()
+                else f"{outside[0]} ({len(outside)} of {len(cameras)}) is not in {source}"
+            )
+        )
     frames_dir.mkdir(parents=True, exist_ok=True)
     out = []
     for cam in cameras:
@@ -187,7 +205,7 @@ def _run(source: Path, out: Path, config: RunConfig, progress: bool) -> dict[str
 
     frames_dir = out / "frames"
     if config.poses:
-        cameras = _known_pose_frames(Path(config.poses), frames_dir, config.max_size)
+        cameras = _known_pose_frames(source, Path(config.poses), frames_dir, config.max_size)
         frames = [c.image_path for c in cameras]
     else:
         frames = extract_frames(
