@@ -15,7 +15,9 @@ Needs stores recorded with the privileged fruit state (`dexfruit collect` record
 ``--rollouts N`` then runs that regressor as a policy in the simulator (N fresh strawberries
 per size on seeds from 1000, which no demo uses; ``--execute K`` chunk steps per
 prediction): a closed-loop check of the demos and the loop with neither perception nor
-diffusion sampling in the way.
+diffusion sampling in the way. That figure depends on the regressor's own ``--seed`` far
+more than its held-out error does (45, 7 and 13 of 72 for seeds 0-2 on the same 80 demos,
+docs/policy.md): compare demo sets over several seeds.
 """
 
 from __future__ import annotations
