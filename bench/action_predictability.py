@@ -73,7 +73,14 @@ class RegressorPolicy:
     def reset(self, obs: dict, info: dict, rng=None) -> None:
         self.history, self.queue = [obs] * self.config.n_obs_steps, []
 
-    def _features(self, obs: dict) -> np.ndarray:
+    def predict(self, x: torch.Tensor) -> torch.Tensor:
+        """Chunks (N, horizon, 4) in real units for window features (N, F)."""
+        x_mean, x_std, y_mean, y_std = self.scales
+        with torch.no_grad():
+            return self.net((x - x_mean) / x_std).view(len(x), *y_mean.shape) * y_std + y_mean
+
+    def features(self, obs: dict) -> np.ndarray:
+        """One observation's features, as `windows` computes them for a store's steps."""
         sides = ("left", "right")
         energy = [tactile_energy(obs[f"tactile_{s}"], obs[f"tactile_{s}_ref"]) for s in sides]
         energy = torch.tensor(energy, dtype=torch.float32)
@@ -84,10 +91,8 @@ class RegressorPolicy:
     def act(self, obs: dict, dt: float = 0.1) -> np.ndarray:
         self.history = [*self.history[1:], obs]
         if not self.queue:
-            x_mean, x_std, y_mean, y_std = self.scales
-            x = torch.from_numpy(np.concatenate([self._features(o) for o in self.history]))
-            with torch.no_grad():
-                chunk = (self.net((x - x_mean) / x_std).view_as(y_mean) * y_std + y_mean).numpy()
+            x = torch.from_numpy(np.concatenate([self.features(o) for o in self.history]))
+            chunk = self.predict(x[None])[0].numpy()
             start = self.config.n_obs_steps - 1
             self.queue = [
                 np.concatenate([c[:3], self.rot6d, [np.clip(c[3], 0.0, 1.0)]])
@@ -111,33 +116,41 @@ def closed_loop(policy: RegressorPolicy, episodes: int) -> None:
     print(f"| all | {total}/{3 * episodes} | |")
 
 
+def fit_regressor(
+    x: torch.Tensor, y: torch.Tensor, config: PolicyConfig, seed: int, steps: int, execute: int
+) -> RegressorPolicy:
+    """An MLP (two hidden layers of 512) fitted with MSE on standardised chunks (AdamW 1e-3,
+    batches of 256), as a controller that executes ``execute`` chunk steps."""
+    torch.manual_seed(seed)
+    x_mean, x_std = x.mean(0), x.std(0) + 1e-6
+    y_mean, y_std = y.mean(0), y.std(0) + 1e-6
+    net = torch.nn.Sequential(
+        torch.nn.Linear(x.shape[1], 512),
+        torch.nn.Mish(),
+        torch.nn.Linear(512, 512),
+        torch.nn.Mish(),
+        torch.nn.Linear(512, y[0].numel()),
+    )
+    optimizer = torch.optim.AdamW(net.parameters(), lr=1e-3)
+    for _ in range(steps):
+        i = torch.randint(0, len(x), (256,))
+        pred = net((x[i] - x_mean) / x_std).view_as(y[i])
+        loss = ((pred - (y[i] - y_mean) / y_std) ** 2).mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    return RegressorPolicy(net, (x_mean, x_std, y_mean, y_std), config, execute)
+
+
 def measure(path: str, steps: int, seed: int, rollouts: int, execute: int) -> None:
     config = PolicyConfig()  # the window and horizon every policy uses
     store = EpisodeStore.open(path, mode="r")
     train, val = train_val_split(store.n_episodes, config.val_ratio, config.seed)
     xt, yt = windows(store, train, config)
     xv, yv = windows(store, val, config)
-    torch.manual_seed(seed)
-    x_mean, x_std = xt.mean(0), xt.std(0) + 1e-6
-    y_mean, y_std = yt.mean(0), yt.std(0) + 1e-6
-    net = torch.nn.Sequential(
-        torch.nn.Linear(xt.shape[1], 512),
-        torch.nn.Mish(),
-        torch.nn.Linear(512, 512),
-        torch.nn.Mish(),
-        torch.nn.Linear(512, yt[0].numel()),
-    )
-    optimizer = torch.optim.AdamW(net.parameters(), lr=1e-3)
     started = time.perf_counter()
-    for _ in range(steps):
-        i = torch.randint(0, len(xt), (256,))
-        pred = net((xt[i] - x_mean) / x_std).view_as(yt[i])
-        loss = ((pred - (yt[i] - y_mean) / y_std) ** 2).mean()
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-    with torch.no_grad():
-        pred = net((xv - x_mean) / x_std).view_as(yv) * y_std + y_mean
+    policy = fit_regressor(xt, yt, config, seed, steps, execute)
+    pred = policy.predict(xv)
     executed = slice(config.n_obs_steps - 1, config.n_obs_steps - 1 + config.n_action_steps)
     error = ((pred - yv) ** 2)[:, executed].numpy()
     position, jaw = error[..., :3].sum(-1).mean(1), error[..., 3].mean(1)
@@ -164,8 +177,7 @@ def measure(path: str, steps: int, seed: int, rollouts: int, execute: int) -> No
                 f"| {np.sqrt(jaw[mask].mean()):.3f} |"
             )
     if rollouts:
-        scales = (x_mean, x_std, y_mean, y_std)
-        closed_loop(RegressorPolicy(net, scales, config, execute), rollouts)
+        closed_loop(policy, rollouts)
 
 
 def main() -> None:

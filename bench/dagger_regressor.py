@@ -23,7 +23,13 @@ from dataclasses import replace
 
 import numpy as np
 import torch
-from action_predictability import TARGET_DIMS, RegressorPolicy, closed_loop, windows
+from action_predictability import (
+    TARGET_DIMS,
+    RegressorPolicy,
+    closed_loop,
+    fit_regressor,
+    windows,
+)
 
 from dexfruit.data import EpisodeStore
 from dexfruit.data.sampler import train_val_split
@@ -33,29 +39,6 @@ from dexfruit.sim.controllers import expert
 from dexfruit.sim.env import PickPlaceEnv
 
 SIZES = ("small", "medium", "large")
-
-
-def fit(x: torch.Tensor, y: torch.Tensor, config: PolicyConfig, seed: int, steps: int):
-    """The predictability bench's MLP and training, as a controller."""
-    torch.manual_seed(seed)
-    x_mean, x_std = x.mean(0), x.std(0) + 1e-6
-    y_mean, y_std = y.mean(0), y.std(0) + 1e-6
-    net = torch.nn.Sequential(
-        torch.nn.Linear(x.shape[1], 512),
-        torch.nn.Mish(),
-        torch.nn.Linear(512, 512),
-        torch.nn.Mish(),
-        torch.nn.Linear(512, y[0].numel()),
-    )
-    optimizer = torch.optim.AdamW(net.parameters(), lr=1e-3)
-    for _ in range(steps):
-        i = torch.randint(0, len(x), (256,))
-        pred = net((x[i] - x_mean) / x_std).view_as(y[i])
-        loss = ((pred - (y[i] - y_mean) / y_std) ** 2).mean()
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-    return RegressorPolicy(net, (x_mean, x_std, y_mean, y_std), config, config.n_action_steps)
 
 
 def shadowed(policy: RegressorPolicy, episodes: int, first_seed: int, safety_factor: float):
@@ -76,7 +59,7 @@ def shadowed(policy: RegressorPolicy, episodes: int, first_seed: int, safety_fac
             if last is not None:
                 shadow.target = last[:3].copy()  # the expert goes on from the policy's command
             labels.append(shadow.act(obs, 1.0 / env.config.control_hz)[TARGET_DIMS])
-            steps.append(policy._features(obs))
+            steps.append(policy.features(obs))
             last = action
             obs, _, terminated, truncated, info = env.step(action)
             if terminated or truncated:
@@ -113,7 +96,7 @@ def main() -> None:
     x, y = demo_x, demo_y
     for round_ in range(args.rounds + 1):
         started = time.perf_counter()
-        policy = fit(x, y, config, args.seed, args.steps)
+        policy = fit_regressor(x, y, config, args.seed, args.steps, config.n_action_steps)
         print(
             f"\n## round {round_}: {len(x)} windows ({len(demo_x)} from demos), "
             f"fit in {time.perf_counter() - started:.0f} s",
