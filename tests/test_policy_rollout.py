@@ -4,31 +4,18 @@ import json
 
 import pytest
 import torch
+from test_policy import tiny_config as policy_tiny_config
 
 from dexfruit.cli import main
 from dexfruit.evaluation.rollout import RolloutConfig, run_rollouts
 from dexfruit.policy.checkpoint import CheckpointError
-from dexfruit.policy.config import cpu_config
 from dexfruit.policy.train import train
 from dexfruit.sim.collect import CollectConfig, collect
 
 
 def tiny_config(**overrides):
-    settings = {
-        "image_size": 32,
-        "horizon": 8,
-        "n_action_steps": 4,
-        "encoder_width": 8,
-        "feature_dim": 16,
-        "pool_heads": 2,
-        "down_dims": (16, 32),
-        "step_embed_dim": 16,
-        "batch_size": 16,
-        "warmup_steps": 2,
-        "epochs": 1,
-        "val_ratio": 0.34,
-    }
-    return cpu_config(**(settings | overrides))
+    """test_policy's tiny network, one short epoch: enough for the loop to run end to end."""
+    return policy_tiny_config(**({"warmup_steps": 2, "epochs": 1, "val_ratio": 0.34} | overrides))
 
 
 @pytest.fixture(scope="module")

@@ -13,6 +13,8 @@ Functions are array-in/array-out (no state) so a torch twin can mirror them.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 GAIN = 8.0
@@ -97,7 +99,7 @@ MIN_SENSOR_SIDE = 16
 """Smallest sensor image side (px) taken as a frame: below it, an image is a mistake."""
 
 
-def read_sensor_image(path) -> np.ndarray:
+def read_sensor_image(path: str | Path) -> np.ndarray:
     """A DenseTact frame from an image file as uint8 (H, W, 3), the form every function
     here takes.
 
@@ -106,7 +108,7 @@ def read_sensor_image(path) -> np.ndarray:
     pressed sensor at 255 and read "no contact". Raises ValueError naming the file when
     it cannot be read or is smaller than `MIN_SENSOR_SIDE`.
     """
-    from PIL import Image, UnidentifiedImageError
+    from PIL import Image
 
     try:
         with Image.open(path) as image:
@@ -117,7 +119,7 @@ def read_sensor_image(path) -> np.ndarray:
                 rgb = np.repeat(np.round(grey / 257.0).astype(np.uint8)[..., None], 3, -1)
             else:
                 rgb = np.asarray(image.convert("RGB"))
-    except (OSError, UnidentifiedImageError) as err:
+    except OSError as err:  # PIL's UnidentifiedImageError included
         raise ValueError(f"cannot read image {path}: {err}") from err
     if min(rgb.shape[:2]) < MIN_SENSOR_SIDE:
         raise ValueError(
