@@ -4,7 +4,10 @@ Run from the repository root: ``PYTHONPATH=src python bench/tactile_synthesis.py
 Prints ``key=value`` lines: render times (ms, best of several repeats, one
 thread) for an unpressed frame and for a 15 mm sphere pressed 0.15 mm into the
 apex, at 96 and 224 px, then the contact energy E of that sphere at several
-depths (tau = 500).
+depths (tau = 500), then the default appearance's statistics at 256 px beside the real
+DenseTact 2.0 it is fitted to (`dexfruit.tactile.statistics.REAL_DENSETACT`; the press is
+the documented holding press) and the time `dexfruit tactile calibrate` takes to fit the
+synthesis to a frame pair at 128 and 256 px.
 """
 
 import os
@@ -23,7 +26,13 @@ from dexfruit.sim.densetact import (  # noqa: E402
     render,
     sphere_indentation,
 )
+from dexfruit.sim.tactile_calibration import calibrate, render_pair  # noqa: E402
 from dexfruit.tactile import tactile_energy  # noqa: E402
+from dexfruit.tactile.statistics import (  # noqa: E402
+    REAL_DENSETACT,
+    change_statistics,
+    frame_statistics,
+)
 
 BALL = 0.015
 REPEATS = 50
@@ -57,6 +66,19 @@ def main() -> None:
         for depth_mm in (0.02, 0.05, 0.15, 0.5, 1.5):
             frame = sensor.frame(sphere_press(sensor, depth_mm * 1e-3))
             print(f"energy_{resolution}_{depth_mm}mm={tactile_energy(frame, reference):.0f}")
+    reference, pressed = render_pair(DenseTactConfig(resolution=256))
+    ours = frame_statistics(reference).as_dict() | change_statistics(pressed, reference).as_dict()
+    real = REAL_DENSETACT[0].as_dict() | REAL_DENSETACT[1].as_dict()
+    for key, value in ours.items():
+        shown = ",".join(f"{v:.1f}" for v in value) if key == "mean_rgb" else f"{value:.3g}"
+        theirs = real[key]
+        target = ",".join(f"{v:.0f}" for v in theirs) if key == "mean_rgb" else f"{theirs:.3g}"
+        print(f"appearance_256_{key}={shown} (real {target})")
+    for resolution in (128, 256):
+        frames = render_pair(DenseTactConfig(resolution=resolution), seed=1)
+        start = time.perf_counter()
+        calibrate(*frames)
+        print(f"calibrate_s_{resolution}={time.perf_counter() - start:.1f}")
 
 
 if __name__ == "__main__":

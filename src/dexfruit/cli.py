@@ -9,6 +9,7 @@ from pathlib import Path
 
 from dexfruit import __version__, use_passive_openmp_waiting
 from dexfruit.console import run_command
+from dexfruit.tactile import GAIN
 
 FRUITS = ("strawberry", "tomato", "blackberry")
 SIZES = ("small", "medium", "large")
@@ -28,6 +29,7 @@ def _rollout(args: argparse.Namespace) -> int:
         tactile_size=args.tactile_size,
         max_steps=args.max_steps,
         start_spread=args.start_spread,
+        tactile_config=args.tactile_config,
         checkpoint=args.checkpoint,
         latency_steps=args.latency_steps,
         samples=args.samples,
@@ -83,23 +85,116 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _tactile_energy(args: argparse.Namespace) -> int:
-    from dexfruit.tactile import TAU, contact_energy, difference_image, read_sensor_image
+    from dexfruit.tactile import TAU, contact_energy, difference_image
 
-    images = [read_sensor_image(path) for path in (args.reference, args.frame)]
-    if images[0].shape != images[1].shape:
-        raise ValueError(
-            f"reference is {images[0].shape[1]}x{images[0].shape[0]} but frame is "
-            f"{images[1].shape[1]}x{images[1].shape[0]}; both must come from the same sensor "
-            "at the same resolution"
-        )
+    frame, reference = _read_pair(args.frame, args.reference)
     tau = TAU if args.tau is None else args.tau
-    energy = float(contact_energy(difference_image(images[1], images[0], gain=args.gain)))
+    energy = float(contact_energy(difference_image(frame, reference, gain=args.gain)))
     result = {"energy": energy, "tau": tau, "contact": energy >= tau, "gain": args.gain}
     print(
         json.dumps(result)
         if args.json
         else f"energy {energy:.1f} (tau {tau}): {'contact' if result['contact'] else 'no contact'}"
     )
+    return 0
+
+
+def _read_pair(frame_path: str, reference_path: str) -> tuple:
+    """A sensor frame and its reference from image files, checked to be the same size."""
+    from dexfruit.tactile import read_sensor_image
+
+    frame, reference = read_sensor_image(frame_path), read_sensor_image(reference_path)
+    if frame.shape != reference.shape:
+        raise ValueError(
+            f"{reference_path} is {reference.shape[1]}x{reference.shape[0]} but {frame_path} "
+            f"is {frame.shape[1]}x{frame.shape[0]}; both must come from the same sensor at the "
+            "same resolution"
+        )
+    return frame, reference
+
+
+def _tactile_stats(args: argparse.Namespace) -> int:
+    from dexfruit.tactile import read_sensor_image
+    from dexfruit.tactile.statistics import REAL_DENSETACT, change_statistics, frame_statistics
+
+    if args.reference is None:
+        frame = read_sensor_image(args.frame)
+        result = {"frame": frame_statistics(frame).as_dict()}
+    else:
+        frame, reference = _read_pair(args.frame, args.reference)
+        result = {
+            "frame": frame_statistics(frame).as_dict(),
+            "reference": frame_statistics(reference).as_dict(),
+            "change": change_statistics(frame, reference).as_dict(),
+        }
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    real = {"frame": REAL_DENSETACT[0].as_dict(), "change": REAL_DENSETACT[1].as_dict()}
+    real["reference"] = real["frame"]
+    print(f"{'statistic':<32}{'this':>12}{'real DenseTact':>16}")
+    for group, values in result.items():
+        for key, value in values.items():
+            ours, theirs = _fmt(value), _fmt(real[group].get(key))
+            print(f"{group + '.' + key:<32}{ours:>12}{theirs:>16}")
+    return 0
+
+
+def _fmt(value) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, tuple | list):
+        return ",".join(f"{v:.0f}" for v in value)
+    return f"{value:.3g}" if isinstance(value, float) else str(value)
+
+
+def _refuse_existing(paths: list[Path], overwrite: bool) -> None:
+    existing = [str(p) for p in paths if p.exists()]
+    if existing and not overwrite:
+        verb = "exists" if len(existing) == 1 else "exist"
+        raise ValueError(f"{' and '.join(existing)} already {verb}; pass --overwrite to replace")
+
+
+def _tactile_render(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from PIL import Image
+
+    from dexfruit.files import atomic_output
+    from dexfruit.sim.densetact import DenseTactConfig, load_config
+    from dexfruit.sim.tactile_calibration import render_pair
+
+    base = load_config(args.config) if args.config else DenseTactConfig()
+    cfg = replace(base, resolution=args.size)
+    out = Path(args.out)
+    paths = [out / "reference.png", out / "pressed.png"]
+    _refuse_existing(paths, args.overwrite)
+    for path, image in zip(paths, render_pair(cfg, args.seed), strict=True):
+        with atomic_output(path) as f:
+            Image.fromarray(image).save(f, format="PNG")
+    print(f"wrote {paths[0]} and {paths[1]} ({args.size} px, seed {args.seed})")
+    return 0
+
+
+def _tactile_calibrate(args: argparse.Namespace) -> int:
+    from dexfruit.sim.densetact import save_config
+    from dexfruit.sim.tactile_calibration import calibrate
+
+    pressed, reference = _read_pair(args.pressed, args.reference)
+    out = Path(args.out)
+    _refuse_existing([out], args.overwrite)
+    calibration = calibrate(reference, pressed, progress=not args.no_progress)
+    save_config(calibration.config, out)
+    report = calibration.report()
+    if args.json:
+        print(json.dumps({"config": str(out), "statistics": report}))
+        return 0
+    print(f"{'statistic':<20}{'real':>10}{'fitted':>10}{'error':>10}")
+    for key, row in report.items():
+        print(
+            f"{key:<20}{_fmt(row['target']):>10}{_fmt(row['fitted']):>10}{_fmt(row['error']):>10}"
+        )
+    print(f"sensor config written to {out}; use it with --tactile-config {out}")
     return 0
 
 
@@ -159,6 +254,7 @@ def _collect(args: argparse.Namespace) -> int:
         gripper_pause_rate=args.gripper_pauses,
         **({} if args.speed_spread is None else {"speed_spread": args.speed_spread}),
         start_spread=args.start_spread,
+        tactile_config=args.tactile_config,
     )
     summary = collect(config, args.out, progress=not args.no_progress)
     if args.json:
@@ -225,8 +321,8 @@ def _data(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_start_spread(p: argparse.ArgumentParser) -> None:
-    """`--start-spread`, shared by `collect` and `rollout` (`WorldConfig.start_spread`)."""
+def _add_world_options(p: argparse.ArgumentParser) -> None:
+    """`--start-spread` and `--tactile-config` of `collect` and `rollout` (`WorldConfig`)."""
     p.add_argument(
         "--start-spread",
         type=float,
@@ -235,6 +331,12 @@ def _add_start_spread(p: argparse.ArgumentParser) -> None:
         help="place the pedestal and fruit anywhere within this half-width of the start "
         "square's centre at each reset (e.g. 0.03; at most 0.035): a world where only vision "
         "tells where the fruit is (default: %(default)s, the paper's fixed place)",
+    )
+    p.add_argument(
+        "--tactile-config",
+        metavar="FILE",
+        help="DenseTact appearance file (TOML) from `dexfruit tactile calibrate`, to simulate "
+        "your own sensor (default: the built-in synthesis, tuned to a real DenseTact 2.0)",
     )
 
 
@@ -308,7 +410,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--image-size", type=int, default=96, help="wrist image side (px)")
     p.add_argument("--tactile-size", type=int, default=96, help="DenseTact image side (px)")
     p.add_argument("--max-steps", type=int, default=200, help="step limit per episode (10 Hz)")
-    _add_start_spread(p)
+    _add_world_options(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(
         "--episodes-detail", action="store_true", help="include per-episode records in the output"
@@ -328,7 +430,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_demo)
 
-    p = sub.add_parser("tactile", help="tactile tools (contact energy)")
+    p = sub.add_parser(
+        "tactile", help="tactile tools: contact energy, appearance statistics, calibration"
+    )
     tsub = p.add_subparsers(dest="tactile_command", required=True, metavar="TOOL")
     e = tsub.add_parser(
         "energy",
@@ -340,9 +444,62 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--reference", required=True, help="image of the unpressed sensor")
     e.add_argument("frame", help="image to test for contact")
     e.add_argument("--tau", type=float, default=None, help="contact threshold (default 500)")
-    e.add_argument("--gain", type=float, default=8.0, help="difference gain (default 8)")
+    e.add_argument("--gain", type=float, default=GAIN, help="difference gain (default %(default)s)")
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=_tactile_energy)
+
+    e = tsub.add_parser(
+        "stats",
+        help="appearance statistics of a sensor frame, beside a real DenseTact's",
+        description="Statistics on the inner disc (radius 0.4 x image side): mean R, G, B, grey "
+        "std (illumination gradient), texture std (grey minus its 3 px Gaussian blur) and "
+        "speckle half-width (first x-lag where the texture's autocorrelation < 0.5); with "
+        "--reference also how much the frame changed (mean |grey change|, share of pixels "
+        "changed by more than 10, 99th percentile, pixel noise) and the contact energy. "
+        "Compare your sensor with the simulator (`dexfruit tactile render`).",
+    )
+    e.add_argument("frame", help="sensor image (PNG/JPEG; 16-bit grey is scaled to 8 bits)")
+    e.add_argument("--reference", help="image of the same sensor unpressed")
+    e.add_argument("--json", action="store_true", help="print one JSON object")
+    e.set_defaults(func=_tactile_stats)
+
+    e = tsub.add_parser(
+        "render",
+        help="synthesise an unpressed and a pressed DenseTact frame",
+        description="Write OUT/reference.png and OUT/pressed.png from the DenseTact synthesis: "
+        "the pressed frame is the holding-grasp-sized press (a 15 mm-radius sphere 0.3 mm "
+        "into the dome's apex, the depth a medium strawberry's hold presses the gel).",
+    )
+    e.add_argument("--size", type=int, default=256, help="image side in pixels")
+    e.add_argument("--seed", type=int, default=0, help="draws the dot pattern and the noise")
+    e.add_argument(
+        "--config",
+        metavar="FILE",
+        help="sensor config (TOML) to render instead of "
+        "the built-in one, e.g. from `dexfruit tactile calibrate`",
+    )
+    e.add_argument("--out", required=True, help="output folder")
+    e.add_argument("--overwrite", action="store_true", help="replace existing PNGs in OUT")
+    e.set_defaults(func=_tactile_render)
+
+    e = tsub.add_parser(
+        "calibrate",
+        help="fit the DenseTact synthesis to your own sensor's frames",
+        description="Fit the synthesis (LED colours and powers, illumination gradient, dot "
+        "size and contrast, camera noise, shading gain) to one undeformed frame and one frame "
+        "of a light holding press (a fruit or a ~3 cm ball pressed gently into the dome's "
+        "centre, about 0.3 mm), write the fitted sensor config, and report how close the "
+        "fitted synthesis comes on every statistic of `dexfruit tactile stats`. Use the "
+        "result with `collect`/`rollout --tactile-config FILE` or "
+        "gym.make(..., tactile_config=FILE). Takes about a minute at 256 px.",
+    )
+    e.add_argument("reference", help="image of the unpressed sensor")
+    e.add_argument("pressed", help="image of the same sensor under a light holding press")
+    e.add_argument("--out", required=True, metavar="FILE", help="sensor config to write (.toml)")
+    e.add_argument("--overwrite", action="store_true", help="replace an existing FILE")
+    e.add_argument("--json", action="store_true", help="print one JSON object")
+    e.add_argument("--no-progress", action="store_true")
+    e.set_defaults(func=_tactile_calibrate)
 
     from dexfruit.policy.config import add_arguments as add_train_arguments
 
@@ -429,7 +586,7 @@ def build_parser() -> argparse.ArgumentParser:
         "nothing touches, so demos show a jaw left short of the fruit and the expert "
         "closing on from there (default: %(default)s)",
     )
-    _add_start_spread(p)
+    _add_world_options(p)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_collect)

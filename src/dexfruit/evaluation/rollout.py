@@ -39,6 +39,8 @@ class RolloutConfig:
     max_steps: int = 200
     start_spread: float = 0.0
     """Half-width (m) of where each reset places the pedestal and fruit (`WorldConfig`)."""
+    tactile_config: str | None = None
+    """DenseTact appearance file (`WorldConfig.tactile_config`); None = the default."""
     checkpoint: str | None = None
     """A trained policy's run directory or checkpoint; replaces `controller`."""
     latency_steps: int = 0
@@ -134,6 +136,7 @@ def run_rollouts(
         image_size=config.image_size,
         tactile_size=config.tactile_size,
         start_spread=config.start_spread,
+        tactile_config=config.tactile_config,
         privileged_state=True,  # read only by the low-dimensional reference policy
     )
     if controller is None:

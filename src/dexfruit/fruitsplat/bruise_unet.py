@@ -32,11 +32,11 @@ from safetensors.torch import load, save
 from torch import nn
 from tqdm import tqdm
 
+from dexfruit.files import atomic_output
 from dexfruit.fruitsplat.bruise_model import bruise_mask_path
 from dexfruit.fruitsplat.colour_masks import ColourFruitMasker
 from dexfruit.fruitsplat.errors import FruitSplatError
 from dexfruit.fruitsplat.frames import load_image
-from dexfruit.fruitsplat.ply import atomic_output
 
 WEIGHTS = "bruise_unet.safetensors"
 CONFIG = "bruise_unet.json"

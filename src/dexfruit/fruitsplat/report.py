@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from dexfruit.files import atomic_output
 from dexfruit.fruitsplat.analysis import (
     BruiseThresholds,
     bruise_metrics,
@@ -31,7 +32,7 @@ from dexfruit.fruitsplat.analysis import (
 from dexfruit.fruitsplat.cameras import look_at
 from dexfruit.fruitsplat.errors import FruitSplatError
 from dexfruit.fruitsplat.evaluate import render_pose
-from dexfruit.fruitsplat.ply import atomic_output, read_ply
+from dexfruit.fruitsplat.ply import read_ply
 from dexfruit.fruitsplat.splat import GaussianSplat
 
 N_VIEWS = 4

@@ -68,6 +68,8 @@ class CollectConfig:
     start_spread: float = 0.0
     """Half-width (m) of where each reset places the pedestal and fruit (`WorldConfig`);
     0 = the paper's fixed place."""
+    tactile_config: str | None = None
+    """DenseTact appearance file (`WorldConfig.tactile_config`); None = the default."""
     noise_time_constant: float = 0.5
     """Correlation time (s) of that noise: slow drifts like a policy's, not jitter."""
     gripper_noise: float = 0.0
@@ -193,6 +195,7 @@ def collect(config: CollectConfig, out: str | Path, progress: bool = True) -> di
         image_size=config.image_size,
         tactile_size=config.tactile_size,
         start_spread=config.start_spread,
+        tactile_config=config.tactile_config,
         privileged_state=True,
     )
     spec = env.world.catalogue.fruit(config.fruit)
@@ -204,17 +207,19 @@ def collect(config: CollectConfig, out: str | Path, progress: bool = True) -> di
         store = EpisodeStore.open(out, mode="a")
         attrs = store.attrs
         spread = attrs.get("world", {}).get("start_spread", 0.0)
+        sensor = attrs.get("world", {}).get("tactile_config")
         if (
             attrs.get("fruit") != config.fruit
             or store.schema["wrist_rgb"].shape[0] != config.image_size
             or spread != config.start_spread
+            or sensor != config.tactile_config
         ):
             store.close()
             raise ValueError(
                 f"{out} holds {attrs.get('fruit')} episodes at "
-                f"{store.schema['wrist_rgb'].shape[0]} px with start spread {spread} m; choose "
-                f"another --out to collect {config.fruit} at {config.image_size} px with "
-                f"{config.start_spread} m"
+                f"{store.schema['wrist_rgb'].shape[0]} px with start spread {spread} m and "
+                f"sensor config {sensor}; choose another --out to collect {config.fruit} at "
+                f"{config.image_size} px with {config.start_spread} m and {config.tactile_config}"
             )
         seeds = store.episode_seed
         attempts_done = int(seeds.max() - config.seed + 1) if len(seeds) else 0

@@ -3,13 +3,15 @@
 The pipeline follows Taxim/TACTO: indentation map -> elastomer smoothing (a
 pyramid of Gaussian blurs) -> normals of the deformed dome -> shading change
 under the sensor's three coloured lights, plus the dot pattern dragged along
-with the gel -> added to the undeformed frame, plus camera noise. The knobs in
-`DenseTactConfig` are calibrated so that the paper's contact energy
-(`dexfruit.tactile`) behaves like on the real sensor: a light press of a 15 mm
-sphere (0.15 mm) gives E of about 4000-5000 with the change spread over much of
-the dome, 0.05 mm still crosses tau = 500, and two unpressed frames differ by
-noise only (E about 30). Most of E at light presses comes from the moving dot
-pattern; the coloured shading takes over at deep presses.
+with the gel -> added to the undeformed frame, plus camera noise. The defaults of
+`DenseTactConfig` are fitted (`dexfruit.sim.tactile_calibration`) to a real DenseTact 2.0's
+undeformed frame and light press: blue-dominant with green and red sectors, one side much
+brighter, fine low-contrast dots, and a holding press that changes the frame as much as the
+real one (docs/simulation.md has the table). The paper's contact energy then behaves as it
+needs: two unpressed frames differ by noise only (E about 30), 0.1 mm of press crosses
+tau = 500, a holding grasp gives E of one to three thousand. Most of E at light presses
+comes from the moving dot pattern; the coloured shading takes over at deep presses.
+`save_config` / `load_config` keep a config as a TOML sensor file.
 
 Sensor frame: the dome's base centre is the origin and its apex is (0, 0, R),
 so the dome bulges towards +z, the direction the finger presses. The camera
@@ -22,12 +24,17 @@ dome where x^2 + y^2 < R^2 with z = sqrt(R^2 - x^2 - y^2); other pixels are blac
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import tomllib
+from dataclasses import asdict, dataclass, fields
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
+import tomli_w
 from scipy.ndimage import gaussian_filter
 from scipy.special import ndtri
+
+from dexfruit.files import atomic_output
 
 _RGB = tuple[float, float, float]
 
@@ -48,15 +55,14 @@ class DenseTactConfig:
     smoothing_weights: tuple[float, ...] = (0.2, 0.35, 0.45)
     """Share of each pyramid scale in the deformed surface (normalised to sum 1);
     every scale reaches the full press depth at the deepest point."""
-    shading_gain: float = 20.0
-    """Tilt sensitivity of the reflective coating relative to a Lambertian one;
-    with the pyramid and the speckle shift, calibrated so a 0.15 mm press of a 15 mm
-    sphere gives E of about 1800 and 0.5 mm about 4800 (the real sensor's light press:
-    ~4000), while the change stays around the contact, where the policy can see it."""
-    speckle_shift_mm_per_slope: float = 18.0
+    shading_gain: float = 28.6
+    """Tilt sensitivity of the reflective coating relative to a Lambertian one; fitted, with
+    `speckle_shift_mm_per_slope` in proportion, so the holding press changes the frame as
+    much as on the real sensor (docs/simulation.md)."""
+    speckle_shift_mm_per_slope: float = 25.8
     """Apparent motion of the dot pattern in the image plane (mm) per unit slope
     of the smoothed surface: the gel is dragged outward around a press.
-    Calibrated (with `shading_gain`) to the real sensor's E, not measured."""
+    Fitted (with `shading_gain`) to the real sensor's press, not measured."""
     light_azimuths_deg: tuple[float, ...] = (225.0, 135.0, 0.0)
     """Azimuth of each LED in the sensor frame: red lower-left, green upper-left,
     blue right (0 deg is +x, 90 deg is +y = image up)."""
@@ -66,8 +72,8 @@ class DenseTactConfig:
         (0.04, 0.12, 1.0),
     )
     """Camera RGB response to each LED (rows match `light_azimuths_deg`)."""
-    light_powers: tuple[float, ...] = (1.0, 1.0, 1.0)
-    """Relative radiant power of each LED."""
+    light_powers: tuple[float, ...] = (0.16, 0.53, 1.0)
+    """Relative radiant power of each LED (fitted: the real sensor is blue-dominant)."""
     light_ring_radius: float = 0.65
     """Radius of the LED ring as a fraction of R."""
     light_height: float = 0.25
@@ -75,17 +81,23 @@ class DenseTactConfig:
     light_falloff: float = 0.8
     """Exponent of the LED's fall-off with distance (2 is a point source; the
     diffusers make it softer)."""
-    brightness: float = 255.0
-    """Grey level of the brightest illuminated channel before speckle and vignetting."""
+    brightness: float = 417.0
+    """Grey level of the brightest illuminated channel before speckle, vignetting and the
+    illumination gradient (on the gradient's bright side the blue channel saturates)."""
     ambient: float = 15.0
     """Grey level added everywhere on the dome (stray light, black level)."""
     vignetting: float = 0.35
     """Relative brightness loss at the dome rim (quadratic in radius)."""
+    illumination_gradient: float = 0.82
+    """Relative brightness change per dome radius along `gradient_azimuth_deg` (real domes
+    are lit unevenly, one side much brighter: the large-scale grey std)."""
+    gradient_azimuth_deg: float = 0.0
+    """Direction (sensor frame azimuth, as the LEDs') in which the dome gets brighter."""
     speckle_density_per_mm2: float = 4.0
     """Mean number of printed dots per mm^2 of image plane."""
-    speckle_sigma_mm: float = 0.15
+    speckle_sigma_mm: float = 0.085
     """Gaussian radius of one dot (mm)."""
-    speckle_contrast: float = 0.55
+    speckle_contrast: float = 0.30
     """Fraction of the light a fully covered dot absorbs."""
     sensor_variation: float = 0.05
     """Relative spread of LED power between physical sensors (makes each sensor's
@@ -103,6 +115,72 @@ class DenseTactConfig:
         n_lights = len(self.light_azimuths_deg)
         if len(self.light_colours) != n_lights or len(self.light_powers) != n_lights:
             raise ValueError("light_azimuths_deg, light_colours and light_powers differ in length")
+        if any(len(colour) != 3 for colour in self.light_colours):
+            raise ValueError("every light colour must be an (R, G, B) triple")
+        positive = ("dome_radius", "brightness", "speckle_sigma_mm", "light_falloff")
+        non_negative = (
+            "noise_std",
+            "shading_gain",
+            "speckle_shift_mm_per_slope",
+            "ambient",
+            "speckle_density_per_mm2",
+            "sensor_variation",
+        )
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in non_negative:
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("speckle_contrast", "vignetting", "illumination_gradient"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+
+
+def save_config(cfg: DenseTactConfig, path: str | Path) -> None:
+    """Write ``cfg`` as a sensor file (TOML, one key per field), atomically."""
+    with atomic_output(Path(path)) as f:
+        f.write(b"# DexFruit DenseTact sensor config (dexfruit.sim.densetact.DenseTactConfig)\n")
+        tomli_w.dump(asdict(cfg), f)
+
+
+def load_config(path: str | Path) -> DenseTactConfig:
+    """A sensor file written by `save_config` (or by hand: missing keys keep their defaults).
+
+    Raises ValueError naming the file for unreadable TOML, unknown keys or bad values.
+    """
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except tomllib.TOMLDecodeError as error:
+        raise ValueError(f"{path}: not a sensor config (TOML): {error}") from None
+    known = {f.name for f in fields(DenseTactConfig)}
+    unknown = sorted(set(raw) - known)
+    if unknown:
+        raise ValueError(f"{path}: unknown sensor config keys {unknown}; known: {sorted(known)}")
+    defaults, values = DenseTactConfig(), {}
+    for key, value in raw.items():
+        try:
+            values[key] = _field_value(value, getattr(defaults, key))
+        except TypeError as error:
+            raise ValueError(f"{path}: {key}: {error}") from None
+    try:
+        return DenseTactConfig(**values)
+    except ValueError as error:
+        raise ValueError(f"{path}: {error}") from None
+
+
+def _field_value(value, default):
+    """A TOML value as the type of the field's default (lists become tuples)."""
+    if isinstance(default, tuple):
+        if not isinstance(value, list):
+            raise TypeError(f"expected a list, got {value!r}")
+        return tuple(_field_value(v, default[0]) for v in value)
+    if isinstance(value, bool) or not isinstance(value, int | float | list):
+        raise TypeError(f"expected a number or a list of numbers, got {value!r}")
+    if isinstance(default, int) and not float(value).is_integer():
+        raise TypeError(f"expected an integer, got {value!r}")
+    return type(default)(value)
 
 
 @dataclass(frozen=True)
@@ -212,7 +290,12 @@ class _Model:
         x, y = points[..., 0], points[..., 1]
         self.x, self.y = x.astype(np.float32), y.astype(np.float32)
         self.inv_r2 = 1.0 / radius**2
-        vignette = np.where(mask, 1.0 - cfg.vignetting * (x * x + y * y) / radius**2, 0.0)
+        phi = math.radians(cfg.gradient_azimuth_deg)
+        lit_side = (
+            1.0 + cfg.illumination_gradient * (x * math.cos(phi) + y * math.sin(phi)) / radius
+        )
+        vignette = (1.0 - cfg.vignetting * (x * x + y * y) / radius**2) * lit_side
+        vignette = np.where(mask, vignette, 0.0)
         cos0, coef_x, coef_y, weight = [], [], [], []
         for azimuth, power in zip(cfg.light_azimuths_deg, cfg.light_powers, strict=True):
             phi = math.radians(azimuth)

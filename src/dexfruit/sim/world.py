@@ -9,7 +9,7 @@ validation and episode bookkeeping on top.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import mujoco
 import numpy as np
@@ -23,7 +23,7 @@ from dexfruit.sim.catalogue import (
     load_catalogue,
     sample_instance,
 )
-from dexfruit.sim.densetact import DenseTactConfig, DenseTactSensor
+from dexfruit.sim.densetact import DenseTactConfig, DenseTactSensor, load_config
 from dexfruit.sim.fruit_geometry import (
     FruitGeometry,
     generate_fruit,
@@ -76,6 +76,10 @@ class WorldConfig:
     """Per-frame sensor noise on the DenseTact images."""
     catalogue_path: str | None = None
     """Fruit catalogue file; None = the bundled one."""
+    tactile_config: str | None = None
+    """DenseTact appearance file (TOML; `dexfruit tactile calibrate` fits one to a real
+    sensor); None = the default synthesis. Its resolution and dome radius are the world's
+    (`tactile_size`, the catalogue's sensor)."""
     start_spread: float = 0.0
     """Half-width (m) of the square, centred in the white start square, in which each reset
     places the pedestal and its fruit (uniformly). 0 = always the centre, as in the paper
@@ -104,6 +108,12 @@ class FruitWorld:
     def __init__(self, config: WorldConfig | None = None, catalogue: Catalogue | None = None):
         self.config = config or WorldConfig()
         self.catalogue = catalogue or load_catalogue(self.config.catalogue_path)
+        path = self.config.tactile_config  # both fingers' sensors use this synthesis
+        self.tactile = replace(
+            load_config(path) if path is not None else DenseTactConfig(),
+            resolution=self.config.tactile_size,
+            dome_radius=self.catalogue.sensor.dome_radius,
+        )
         self.model: mujoco.MjModel | None = None
         self.data: mujoco.MjData | None = None
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
@@ -116,10 +126,9 @@ class FruitWorld:
         instance = sample_instance(spec, size, rng)
         self._install(spec, instance, generate_fruit(spec, instance))
         self.damage = dmg.DamageState.fresh(len(self.geometry.patch_areas))
-        cfg = DenseTactConfig(
-            resolution=self.config.tactile_size, dome_radius=self.catalogue.sensor.dome_radius
+        self.sensors = tuple(
+            DenseTactSensor(self.tactile, rng=int(rng.integers(2**31))) for _ in SIDES
         )
-        self.sensors = tuple(DenseTactSensor(cfg, rng=int(rng.integers(2**31))) for _ in SIDES)
         return instance
 
     def _install(self, spec: FruitSpec, instance: FruitInstance, geometry: FruitGeometry) -> None:
