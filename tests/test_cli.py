@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from dexfruit.cli import main
+from dexfruit.cli import build_parser, main
 from dexfruit.console import DEBUG_ENV, run_command
 from dexfruit.sim.densetact import DenseTactConfig, DenseTactSensor, sphere_indentation
 
@@ -66,21 +66,6 @@ def test_rollout_writes_a_video(tmp_path):
     assert code == 0 and video.stat().st_size > 10_000
 
 
-@pytest.mark.parametrize("name", ["ep.avi", "a_file/ep.gif", "."])
-def test_a_bad_video_path_fails_before_any_episode(tmp_path, capsys, monkeypatch, name):
-    (tmp_path / "a_file").write_text("not a folder")
-    monkeypatch.setattr("dexfruit.evaluation.rollout.PickPlaceEnv", None)  # never reached
-    assert main(["rollout", "--episodes", "1", "--video", str(tmp_path / name)]) == 2
-    err = capsys.readouterr().err
-    assert "video" in err and str(tmp_path / name) in err and "Traceback" not in err
-
-
-def test_bad_size_is_a_clear_error(capsys):
-    code = main(["rollout", "--fruit", "tomato", "--size", "large", "--episodes", "1"])
-    assert code == 2
-    assert "tomato has no size 'large'" in capsys.readouterr().err
-
-
 def _write_sensor_images(tmp_path, depth_mm, size=160):
     sensor = DenseTactSensor(DenseTactConfig(resolution=size), rng=0)
     ref = sensor.reference_frame()
@@ -114,28 +99,6 @@ def test_tactile_energy_detects_contact_on_image_files(tmp_path, depth_mm, conta
     assert result["contact"] is contact and result["tau"] == 500.0
 
 
-def test_tactile_energy_refuses_images_of_different_sizes(tmp_path, capsys):
-    Image.fromarray(np.zeros((64, 64, 3), np.uint8)).save(tmp_path / "a.png")
-    Image.fromarray(np.zeros((32, 64, 3), np.uint8)).save(tmp_path / "b.png")
-    argv = ["tactile", "energy", "--reference", str(tmp_path / "a.png"), str(tmp_path / "b.png")]
-    assert main(argv) == 2
-    assert "same sensor at the same resolution" in capsys.readouterr().err
-    (tmp_path / "bad.png").write_bytes(b"not a png")
-    argv = ["tactile", "energy", "--reference", str(tmp_path / "bad.png"), str(tmp_path / "a.png")]
-    assert main(argv) == 2
-    assert "cannot read image" in capsys.readouterr().err
-    Image.fromarray(np.zeros((1, 1, 3), np.uint8)).save(tmp_path / "dot.png")
-    argv = [
-        "tactile",
-        "energy",
-        "--reference",
-        str(tmp_path / "dot.png"),
-        str(tmp_path / "dot.png"),
-    ]
-    assert main(argv) == 2
-    assert "too small for a sensor frame" in capsys.readouterr().err
-
-
 def test_16_bit_grey_sensor_frames_keep_their_contact(tmp_path, capsys):
     """A machine-vision camera's 16-bit grey frames: a press must read as contact, as the
     same frames in 8 bits do (converting 16-bit values directly saturates them at 255)."""
@@ -154,14 +117,10 @@ def test_16_bit_grey_sensor_frames_keep_their_contact(tmp_path, capsys):
     assert energies[0]["contact"] and energies[0]["energy"] == energies[1]["energy"]
 
 
-def test_errors_reach_the_user_as_one_line(tmp_path, capsys, monkeypatch) -> None:
-    """A bad path is a message naming it; a bug says it is one; DEXFRUIT_DEBUG shows the
-    traceback instead."""
+def test_a_bug_says_it_is_one(capsys, monkeypatch) -> None:
+    """An error the code did not raise on purpose is named a bug (bad input is a plain
+    message: tests/test_bad_input.py); DEXFRUIT_DEBUG shows the traceback instead."""
     monkeypatch.delenv(DEBUG_ENV, raising=False)
-    missing = tmp_path / "nowhere.zarr"
-    assert main(["data", "merge", str(tmp_path / "m.zarr"), str(missing)]) != 0
-    err = capsys.readouterr().err
-    assert str(missing) in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
 
     def broken(args):
         raise KeyError("oops")
@@ -171,3 +130,36 @@ def test_errors_reach_the_user_as_one_line(tmp_path, capsys, monkeypatch) -> Non
     monkeypatch.setenv(DEBUG_ENV, "1")
     with pytest.raises(KeyError):
         run_command(broken, argparse.Namespace(), "dexfruit")
+
+
+@pytest.mark.parametrize(
+    ("command", "config", "renamed"),
+    [
+        ("rollout", "dexfruit.evaluation.rollout:RolloutConfig", {}),
+        ("collect", "dexfruit.sim.collect:CollectConfig", {"gripper_pauses": "gripper_pause_rate"}),
+        # scan's --size is the fruit's size class; its image side is ScanConfig.size
+        ("scan", "dexfruit.sim.scan:ScanConfig", {"size": "", "image_size": "size"}),
+    ],
+)
+def test_command_defaults_are_the_config_defaults(
+    command: str, config: str, renamed: dict[str, str]
+) -> None:
+    """An option named like a config field defaults to that field (or to None, which
+    leaves the field's default): one home per default, so the two cannot drift."""
+    import argparse
+    import dataclasses
+    import importlib
+
+    module, name = config.split(":")
+    cls = getattr(importlib.import_module(module), name)
+    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+    subparsers = next(
+        a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)
+    )
+    checked = 0
+    for action in subparsers.choices[command]._actions:
+        field = renamed.get(action.dest, action.dest)
+        if field in defaults and action.default is not None:
+            assert action.default == defaults[field], action.dest
+            checked += 1
+    assert checked >= 2

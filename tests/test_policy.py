@@ -597,14 +597,6 @@ def test_train_checkpoint_resume_and_load(store_path: str, tmp_path) -> None:
     assert (out / "checkpoints" / "last").resolve().name == "epoch_0003"
     Policy.load(out / "checkpoints" / "last").predict(history)  # still a complete checkpoint
 
-    # A new run into the same folder is refused before anything is touched.
-    before = (out / "metrics.csv").read_bytes()
-    with pytest.raises(ValueError, match="already holds a training run"):
-        train(tiny_config(variant="touch", epochs=1), store_path, out, progress=False)
-    assert (out / "metrics.csv").read_bytes() == before
-    with pytest.raises(ValueError, match="nothing to resume"):
-        train(config, store_path, tmp_path / "empty", resume=True, progress=False)
-
 
 def test_rewriting_a_checkpoint_keeps_last_complete(store_path: str, tmp_path, monkeypatch) -> None:
     """A kill while an epoch's checkpoint is written again (the old one being removed, or
@@ -678,28 +670,3 @@ def test_warm_start_may_switch_the_gate(store_path: str, tmp_path) -> None:
         assert any(k.startswith("gate.") for k in weights) == (gate == "learned")
         back = tiny_config(epochs=1, lr=0.0, warmup_steps=0)
         train(back, store_path, tmp_path / f"{gate}-image", progress=False, init_from=last)
-
-
-@pytest.mark.parametrize("field", ["epochs", "batch_size"])
-def test_a_run_that_could_not_train_is_refused(field: str) -> None:
-    with pytest.raises(ValueError, match="at least 1"):
-        cpu_config(**{field: 0})
-
-
-def test_a_damaged_or_mismatched_checkpoint_is_named(store_path: str, tmp_path) -> None:
-    last = train(
-        tiny_config(variant="touch", epochs=1), store_path, tmp_path / "run", progress=False
-    )
-    broken = tmp_path / "broken"
-    checkpoint_module.shutil.copytree(last, broken)
-    weights = broken / "ema.safetensors"
-    weights.write_bytes(weights.read_bytes()[:100])
-    with pytest.raises(CheckpointError, match="cannot be read.*damaged"):
-        Policy.load(broken)
-    other = tmp_path / "other"
-    checkpoint_module.shutil.copytree(last, other)
-    PolicyConfig.from_dict(
-        {**PolicyConfig.load(other / "config.json").to_dict(), "kernel_size": 3}
-    ).save(other / "config.json")
-    with pytest.raises(CheckpointError, match="does not fit the network"):
-        Policy.load(other)

@@ -111,7 +111,9 @@ def test_every_episode_draws_its_own_sampling_noise(run_dir):
     assert not np.allclose(first_action(0), first_action(1))
 
 
-def test_an_exported_policy_acts_like_its_checkpoint_and_keeps_the_model_card(run_dir, tmp_path):
+def test_an_exported_policy_acts_like_its_checkpoint_and_keeps_the_model_card(
+    run_dir, tmp_path, capsys
+):
     import numpy as np
 
     from dexfruit.policy import Policy
@@ -133,8 +135,8 @@ def test_an_exported_policy_acts_like_its_checkpoint_and_keeps_the_model_card(ru
     env.close()
     a, b = Policy.load(run_dir, seed=4), Policy.load(out, seed=4)
     np.testing.assert_array_equal(a.predict([obs, obs]), b.predict([obs, obs]))
-    with pytest.raises(SystemExit, match="not a complete policy checkpoint"):
-        main(["export-policy", str(tmp_path), str(tmp_path / "x")])
+    assert main(["export-policy", str(tmp_path), str(tmp_path / "x")]) == 2
+    assert "not a complete policy checkpoint" in capsys.readouterr().err
 
 
 def test_a_checkpoint_of_another_variant_is_refused(run_dir):

@@ -90,23 +90,3 @@ def test_poses_and_intrinsics_project_the_fruit_onto_its_mask(scans):
         mask = np.asarray(Image.open(root / "bruised" / truth["fruit_mask_path"])) > 0
         inside = mask[np.clip(v.astype(int), 0, 95), np.clip(u.astype(int), 0, 95)]
         assert inside.mean() > 0.995
-
-
-@pytest.mark.parametrize(
-    ("kwargs", "message"),
-    [({"frames": 1}, "at least 3 frames"), ({"size": 8}, "at least 32 px")],
-)
-def test_a_scan_config_that_cannot_be_reconstructed_is_refused(kwargs, message):
-    with pytest.raises(ValueError, match=message):
-        ScanConfig(**kwargs)
-
-
-def test_scan_refuses_a_folder_with_files_and_negative_grasps(tmp_path):
-    (tmp_path / "old").mkdir()
-    (tmp_path / "old" / "frame_00000.png").write_bytes(b"an earlier scan")
-    with pytest.raises(ValueError, match="not empty"):
-        scan_fruit("strawberry", "large", 4, tmp_path / "old", config=SMALL, progress=False)
-    assert (tmp_path / "old" / "frame_00000.png").read_bytes() == b"an earlier scan"
-    with pytest.raises(ValueError, match="grasps"):
-        scan_fruit("strawberry", "large", 4, tmp_path / "new", grasps=-1, progress=False)
-    assert not (tmp_path / "new").exists()

@@ -17,7 +17,6 @@ import pytest
 import zarr
 
 from dexfruit import __version__
-from dexfruit.cli import main
 from dexfruit.data.store import (
     FORMAT,
     EpisodeStore,
@@ -234,9 +233,10 @@ def test_validate_store_names_the_problem(store: EpisodeStore, how: str, message
         EpisodeStore.open(store.path)
 
 
-def test_validate_finds_deleted_and_truncated_chunks(store: EpisodeStore, capsys) -> None:
+def test_only_reading_finds_a_truncated_chunk(store: EpisodeStore) -> None:
     """A deleted chunk reads back as zeros and a truncated one fails only when decoded:
-    validation names both, and training refuses the first before it starts."""
+    the layout check finds the first, reading the second (the commands that report them:
+    tests/test_bad_input.py)."""
     store.close()
     chunks = sorted(p for p in (store.path / "data" / "wrist_rgb").rglob("*") if p.is_file())
     chunks = [p for p in chunks if p.name != "zarr.json"]
@@ -245,26 +245,12 @@ def test_validate_finds_deleted_and_truncated_chunks(store: EpisodeStore, capsys
     validate_store(store.path)  # the file is there: only reading finds it
     with pytest.raises(StoreError, match=r"data/wrist_rgb frames 0-11 cannot be read"):
         validate_store(store.path, read=True)
-    assert main(["data", "validate", str(store.path)]) == 1
-    assert "cannot be read" in capsys.readouterr().err
     chunks[3].unlink()
     with pytest.raises(StoreError, match="data/wrist_rgb is missing 1 of the 12 chunks"):
         validate_store(store.path)
-    assert main(["data", "validate", "--quick", str(store.path)]) == 1
-    assert "missing 1 of the 12 chunks" in capsys.readouterr().err
-    from dexfruit.policy.config import cpu_config  # torch: only this test needs it
-    from dexfruit.policy.train import train
-
-    with pytest.raises(StoreError, match="missing 1 of the 12 chunks"):
-        train(cpu_config(), store.path, store.path.parent / "run", progress=False)
-    assert not (store.path.parent / "run").exists()
 
 
-def test_validate_store_rejects_non_stores(tmp_path: Path) -> None:
-    with pytest.raises(StoreError, match="not a directory"):
-        validate_store(tmp_path / "missing")
-    with pytest.raises(StoreError, match="not a zarr v3 group"):
-        validate_store(tmp_path)
+def test_an_empty_store_is_valid_unless_episodes_are_required(tmp_path: Path) -> None:
     (tmp_path / "e.zarr").mkdir()
     EpisodeStore.create(tmp_path / "e.zarr", make_config(), overwrite=True).close()
     validate_store(tmp_path / "e.zarr")
@@ -309,19 +295,13 @@ def test_merge_stores(tmp_path: Path, store: EpisodeStore) -> None:
         merge_stores([store.path, other.path], tmp_path / "x.zarr")
 
 
-def test_merge_never_touches_an_input_or_an_output_it_may_not_replace(
+def test_merge_overwrite_replaces_the_output_and_leaves_nothing_beside_it(
     tmp_path: Path, store: EpisodeStore
 ) -> None:
+    """(The merges it refuses: tests/test_bad_input.py.)"""
     with EpisodeStore.create(tmp_path / "b.zarr", make_config()) as other:
         other.append_episode(*make_episode(10))
-    for out in (store.path, tmp_path / "b.zarr"):  # an input is also the output
-        with pytest.raises(ValueError, match="also one of its inputs"):
-            merge_stores([store.path, tmp_path / "b.zarr"], out, overwrite=True)
-    assert EpisodeStore.open(store.path).n_episodes == 3
-    assert EpisodeStore.open(tmp_path / "b.zarr").n_episodes == 1
     merge_stores([tmp_path / "b.zarr"], tmp_path / "m.zarr")
-    with pytest.raises(FileExistsError, match="--overwrite"):
-        merge_stores([store.path], tmp_path / "m.zarr")
     assert EpisodeStore.open(tmp_path / "m.zarr").n_episodes == 1
     assert merge_stores([store.path], tmp_path / "m.zarr", overwrite=True) == 3
     assert EpisodeStore.open(tmp_path / "m.zarr").n_episodes == 3

@@ -62,6 +62,8 @@ def _demo(args: argparse.Namespace) -> int:
     """The quick end-to-end demo: both scripted grasps on small and large strawberries."""
     from dexfruit.evaluation.rollout import RolloutConfig, run_rollouts
 
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be at least 1, got {args.episodes}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     reports = []
@@ -227,12 +229,9 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _export_policy(args: argparse.Namespace) -> int:
-    from dexfruit.policy.checkpoint import CheckpointError, export_policy
+    from dexfruit.policy.checkpoint import export_policy
 
-    try:
-        out = export_policy(args.checkpoint, args.out)
-    except CheckpointError as err:
-        raise SystemExit(f"error: {err}") from err
+    out = export_policy(args.checkpoint, args.out)
     size = sum(f.stat().st_size for f in out.iterdir() if f.is_file())
     print(f"policy written to {out}/ ({size / 1e6:.1f} MB)")
     return 0
@@ -273,51 +272,42 @@ def _collect(args: argparse.Namespace) -> int:
 
 
 def _data(args: argparse.Namespace) -> int:
-    from dexfruit.data import StoreError, merge_stores, store_info, validate_store
+    from dexfruit.data import merge_stores, store_info, validate_store
 
-    try:
-        if args.data_command == "info":
-            info = store_info(args.path)
-            if args.json:
-                print(json.dumps(info, indent=2, default=str))
-            else:
-                print(
-                    f"{args.path}: {info['episodes']} episodes, {info['frames']} frames, "
-                    f"{info['bytes_on_disk'] / 1e6:.1f} MB"
-                )
-                for key, spec in info["keys"].items():
-                    print(f"  data/{key}: {spec['dtype']} {tuple(spec['shape'])}")
-        elif args.data_command == "validate":
-            validate_store(args.path, require_episodes=True, read=not args.quick, progress=True)
-            print(f"{args.path}: OK")
-        elif args.data_command == "merge":
-            n = merge_stores(args.inputs, args.out, overwrite=args.overwrite)
-            print(f"merged {n} episodes into {args.out}")
-        elif args.data_command == "import-hdf5":
-            from dexfruit.data import HDF5ImportConfig, HDF5ImportError, import_hdf5
-
-            config = HDF5ImportConfig(
-                size=args.image_size,
-                every=args.every,
-                gripper_units=args.gripper_units,
-                fruit=args.fruit,
+    if args.data_command == "info":
+        info = store_info(args.path)
+        if args.json:
+            print(json.dumps(info, indent=2, default=str))
+        else:
+            print(
+                f"{args.path}: {info['episodes']} episodes, {info['frames']} frames, "
+                f"{info['bytes_on_disk'] / 1e6:.1f} MB"
             )
-            try:
-                summary = import_hdf5(
-                    args.directory, args.out, config, progress=not args.no_progress
-                )
-            except HDF5ImportError as err:
-                raise StoreError(str(err)) from err
-            print(json.dumps(summary, indent=2, default=str))
-        elif args.data_command == "view":
-            from dexfruit.data.view import plot_actions, write_episode_video
+            for key, spec in info["keys"].items():
+                print(f"  data/{key}: {spec['dtype']} {tuple(spec['shape'])}")
+    elif args.data_command == "validate":
+        validate_store(args.path, require_episodes=True, read=not args.quick, progress=True)
+        print(f"{args.path}: OK")
+    elif args.data_command == "merge":
+        n = merge_stores(args.inputs, args.out, overwrite=args.overwrite)
+        print(f"merged {n} episodes into {args.out}")
+    elif args.data_command == "import-hdf5":
+        from dexfruit.data import HDF5ImportConfig, import_hdf5
 
-            print(write_episode_video(args.path, args.episode, args.out))
-            if args.actions_plot:
-                print(plot_actions(args.path, args.actions_plot))
-    except StoreError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 1
+        config = HDF5ImportConfig(
+            size=args.image_size,
+            every=args.every,
+            gripper_units=args.gripper_units,
+            fruit=args.fruit,
+        )
+        summary = import_hdf5(args.directory, args.out, config, progress=not args.no_progress)
+        print(json.dumps(summary, indent=2, default=str))
+    elif args.data_command == "view":
+        from dexfruit.data.view import plot_actions, write_episode_video
+
+        print(write_episode_video(args.path, args.episode, args.out))
+        if args.actions_plot:
+            print(plot_actions(args.path, args.actions_plot))
     return 0
 
 

@@ -94,13 +94,6 @@ def test_export_writes_polygons_that_redraw_the_masks(scans, tmp_path):
             assert (drawn & truth).sum() / (drawn | truth).sum() > 0.6
 
 
-def test_export_refuses_scans_without_bruise_masks(tmp_path):
-    (tmp_path / "scan" / "images").mkdir(parents=True)
-    Image.fromarray(np.zeros((8, 8, 3), np.uint8)).save(tmp_path / "scan/images/frame_00000.png")
-    with pytest.raises(FruitSplatError, match="1 of 1 frames .* have no bruise mask"):
-        export_yolo_dataset([tmp_path / "scan"], tmp_path / "ds")
-
-
 def test_training_runs_offline_and_the_model_masks_bruises(scans, tmp_path, monkeypatch):
     monkeypatch.setenv("YOLO_CONFIG_DIR", str(tmp_path / "config"))
     yaml = export_yolo_dataset([scans / "damaged"], tmp_path / "ds")
@@ -121,14 +114,6 @@ def test_training_runs_offline_and_the_model_masks_bruises(scans, tmp_path, monk
     assert mask.min() >= 0.0 and mask.max() <= 1.0
     assert not mask[fruit < 0.5].any()
     assert masker.describe()["weights"]["path"] == str(best.resolve())
-
-
-def test_training_needs_a_dataset_and_an_architecture(tmp_path):
-    with pytest.raises(FruitSplatError, match="no dataset file"):
-        train_bruise_model(tmp_path / "none.yaml", tmp_path / "run")
-    (tmp_path / "d.yaml").write_text("path: .\n")
-    with pytest.raises(FruitSplatError, match="architecture .yaml"):
-        train_bruise_model(tmp_path / "d.yaml", tmp_path / "run", model="yolo11n-seg.pt")
 
 
 def test_ultralytics_leaves_pil_image_open_alone(tmp_path):

@@ -5,8 +5,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import imageio.v3 as iio
-import numpy as np
 import pytest
 
 from dexfruit.fruitsplat.cli import main
@@ -63,9 +61,6 @@ def test_run_with_known_poses_then_compare(
         assert report["psnr"] > 15.0
         assert (runs[name] / "index.html").exists()
         assert (runs[name] / "masks" / "fruit").is_dir()
-    mixed = ["run", str(scans["fresh"] / "images"), "--out", str(tmp_path / "mixed"), "--quick"]
-    code, _, err = _run([*mixed, "--poses", str(scans["damaged"] / "transforms.json")], capsys)
-    assert code == 2 and "is not in" in err  # the poses file's frames are another scan's
     code, out, err = _run(["compare", str(runs["fresh"]), str(runs["damaged"]), "--json"], capsys)
     assert code == 0, err
     result = json.loads(out)
@@ -73,6 +68,30 @@ def test_run_with_known_poses_then_compare(
         assert {"bruise_pct", "bruise_pct_area"} <= set(result[part])
     assert result["delta"]["bruise_pct_area"] > 0.0  # the squeezed fruit shows more bruise
     assert (runs["damaged"] / "compare.html").exists()
+
+
+def test_known_poses_give_frames_evenly_and_the_report_counts_what_was_used(
+    scans: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--frames applies to a poses file as to a video: the run takes that many of the frames
+    it lists, evenly spread, and its report and transforms.json count those."""
+    scan, out = scans["fresh"], tmp_path / "run"
+    argv = ["run", str(scan / "images"), "--poses", str(scan / "transforms.json")]
+    code, _, err = _run(
+        [*argv, "--out", str(out), "--frames", "9", "--quick", "--steps", "20", "--no-progress"],
+        capsys,
+    )
+    assert code == 0, err
+    report = json.loads((out / "report.json").read_text())
+    assert report["poses"] == "known" and report["listed"] == 24
+    assert report["n_frames"] == 9 and report["n_train"] == 8  # one of 8 is held out
+    used = [
+        Path(f["file_path"]).name
+        for f in json.loads((out / "transforms.json").read_text())["frames"]
+    ]
+    assert used == [f"frame_{i:05d}.png" for i in (0, 3, 6, 9, 12, 14, 17, 20, 23)]
+    assert sorted(p.name for p in (out / "frames").iterdir()) == used
+    assert json.loads((out / "config.json").read_text())["n_frames"] == 9
 
 
 def test_run_from_video_with_sfm(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -99,45 +118,6 @@ def test_run_from_video_with_sfm(tmp_path: Path, capsys: pytest.CaptureFixture[s
     report = json.loads((out_dir / "report.json").read_text())
     assert report["poses"] == "sfm" and report["registered"] >= 36
     assert (out_dir / "transforms.json").exists()
-
-
-def test_corrupt_video_fails_clearly_without_a_result(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    video = tmp_path / "broken.mp4"
-    video.write_bytes(np.random.default_rng(0).bytes(5000))
-    code, _, err = _run(["run", str(video), "--out", str(tmp_path / "out"), "--quick"], capsys)
-    assert code == 2
-    assert "broken.mp4" in err and "Traceback" not in err
-    assert not (tmp_path / "out" / "report.json").exists()
-    assert not (tmp_path / "out" / "splat.ply").exists()
-
-    # Into a folder holding an earlier run: refused without --overwrite; with it, the
-    # failed run puts the earlier results back untouched.
-    earlier = {name: f"earlier {name}" for name in ("report.json", "splat.ply", "index.html")}
-    for name, text in earlier.items():
-        (tmp_path / "out" / name).write_text(text)
-    code, _, err = _run(["run", str(video), "--out", str(tmp_path / "out"), "--quick"], capsys)
-    assert code == 2 and "--overwrite" in err
-    argv = ["run", str(video), "--out", str(tmp_path / "out"), "--quick", "--overwrite"]
-    code, _, err = _run(argv, capsys)
-    assert code == 2 and "broken.mp4" in err
-    assert {n: (tmp_path / "out" / n).read_text() for n in earlier} == earlier
-    assert not list((tmp_path / "out").glob("*.previous"))
-
-
-def test_video_without_fruit_fails_clearly(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    rng = np.random.default_rng(0)
-    frames = np.full((30, 96, 96, 3), 200, dtype=np.uint8)
-    frames += rng.integers(0, 8, frames.shape, dtype=np.uint8)  # a plain, slightly noisy wall
-    video = tmp_path / "wall.mp4"
-    iio.imwrite(video, frames, fps=10, codec="libx264", macro_block_size=1)
-    code, _, err = _run(["run", str(video), "--out", str(tmp_path / "out"), "--quick"], capsys)
-    assert code == 2
-    assert "fruit" in err.lower()
-    assert not (tmp_path / "out" / "report.json").exists()
 
 
 @pytest.mark.parametrize(

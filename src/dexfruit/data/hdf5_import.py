@@ -59,8 +59,18 @@ class HDF5ImportConfig:
 
 
 def episode_files(directory: str | Path) -> list[Path]:
-    """``episode_{n}.hdf5`` files of a directory, sorted by n (2 before 10)."""
-    files = [p for p in Path(directory).iterdir() if _EPISODE_NAME.match(p.name)]
+    """``episode_{n}.hdf5`` files of a directory, sorted by n (2 before 10).
+
+    A path that is no directory is an `HDF5ImportError` naming it (a mistyped path is the
+    commonest import error, and ``iterdir``'s own error does not say what was expected).
+    """
+    directory = Path(directory)
+    if not directory.is_dir():
+        what = "is a file" if directory.exists() else "does not exist"
+        raise HDF5ImportError(
+            f"{directory} {what}; pass the directory that holds the episode_{{n}}.hdf5 files"
+        )
+    files = [p for p in directory.iterdir() if _EPISODE_NAME.match(p.name)]
     return sorted(files, key=lambda p: int(_EPISODE_NAME.match(p.name).group(1)))
 
 

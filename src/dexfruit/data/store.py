@@ -50,6 +50,8 @@ COMPUTED_KEYS = ("contact_energy",)
 """Per-step keys the store derives itself, so they mean the same in every store."""
 LOWDIM_CHUNK = 1024
 """Steps per chunk of a low-dim array: an append rewrites at most one partial chunk."""
+MIN_IMAGE_SIDE = 8
+"""Smallest image side (px) a store holds: a smaller frame shows a policy nothing."""
 _LOCK_NAME = ".dexfruit.lock"
 _IMAGE_COMPRESSOR = BloscCodec(cname="zstd", clevel=3, shuffle="bitshuffle")
 """Bit-shuffled zstd: 8x smaller than byte-shuffled blosc on smooth 96 px renders, and
@@ -101,6 +103,15 @@ class StoreConfig:
     """Optional per-step metadata arrays, e.g. {"contact_force": KeySpec("float32", (2,))}."""
     attrs: Mapping[str, Any] = field(default_factory=dict)
     """Further JSON-able root attributes (e.g. the generating config)."""
+
+    def __post_init__(self) -> None:
+        if min(self.image_size, self.tactile_size) < MIN_IMAGE_SIDE:
+            raise ValueError(
+                f"image sizes must be at least {MIN_IMAGE_SIDE} px, got {self.image_size} "
+                f"(wrist) and {self.tactile_size} (tactile)"
+            )
+        if not self.control_hz > 0:
+            raise ValueError(f"control_hz must be positive, got {self.control_hz}")
 
     def schema(self) -> dict[str, KeySpec]:
         """Every ``data/`` key with its dtype and per-step shape."""
@@ -719,7 +730,8 @@ def merge_stores(inputs: Sequence[str | Path], out: str | Path, *, overwrite: bo
     The inputs must agree on format version, schema (keys, dtypes, image sizes) and
     control rate. The merged store is built beside ``out`` and moved into place only when
     complete, so an interrupted merge leaves ``out`` (new or, with ``overwrite``, old)
-    untouched.
+    untouched. ``overwrite`` replaces only an episode store that no writer has open: a
+    mistyped output must not delete a folder of other files, nor a store being recorded.
     """
     if not inputs:
         raise ValueError("merge_stores needs at least one input store")
@@ -728,6 +740,14 @@ def merge_stores(inputs: Sequence[str | Path], out: str | Path, *, overwrite: bo
         raise ValueError(f"the merge output {out} is also one of its inputs; choose a new path")
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} exists; pass --overwrite (overwrite=True) to replace it")
+    if out.exists():
+        try:
+            EpisodeStore.open(out, mode="r")
+        except StoreError as error:
+            raise StoreError(
+                f"--overwrite replaces only an episode store, and {error} (nothing was changed)"
+            ) from error
+        os.close(_acquire_lock(out))
     stores = [EpisodeStore.open(p, mode="r") for p in inputs]
     first = stores[0]
     for other in stores[1:]:
@@ -747,14 +767,20 @@ def merge_stores(inputs: Sequence[str | Path], out: str | Path, *, overwrite: bo
         attrs={**config.attrs, "merged_from": [str(s.path) for s in stores]},
     )
     building = out.with_name(f".{out.name}.merging-{os.getpid()}")
-    with EpisodeStore.create(building, config, overwrite=True) as merged:
-        copied = [k for k in first.keys if k not in COMPUTED_KEYS]
-        for store in stores:
-            for i in range(store.n_episodes):
-                info = store.episode_info(i)
-                info.setdefault("source_store", str(store.path))
-                merged.append_episode(store.get_episode(i, copied), store.references(i), info)
-        n_episodes = merged.n_episodes
+    try:
+        with EpisodeStore.create(building, config, overwrite=True) as merged:
+            copied = [k for k in first.keys if k not in COMPUTED_KEYS]
+            for store in stores:
+                for i in range(store.n_episodes):
+                    info = store.episode_info(i)
+                    info.setdefault("source_store", str(store.path))
+                    merged.append_episode(store.get_episode(i, copied), store.references(i), info)
+            n_episodes = merged.n_episodes
+        if out.exists():
+            os.close(_acquire_lock(out))  # a writer may have opened it while the merge ran
+    except BaseException:
+        shutil.rmtree(building, ignore_errors=True)
+        raise
     old = out.with_name(f".{out.name}.replaced-{os.getpid()}")
     if out.exists():
         os.replace(out, old)

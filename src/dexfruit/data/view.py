@@ -15,12 +15,14 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 
 from dexfruit.data.store import EpisodeStore  # noqa: E402
 from dexfruit.images import resize_square  # noqa: E402
 from dexfruit.tactile import TAU, difference_image  # noqa: E402
 
 ACTION_LABELS = ("x", "y", "z", "r00", "r01", "r02", "r10", "r11", "r12", "gripper")
+VIDEO_SUFFIXES = (".mp4", ".gif")
 
 
 def _figure_pixels(fig) -> np.ndarray:
@@ -84,17 +86,24 @@ def episode_frames(store: EpisodeStore, index: int, tile: int = 128) -> list[np.
 
 
 def write_episode_video(store_path: str | Path, index: int, out: str | Path) -> Path:
-    """Write episode `index` as .mp4 or .gif (by suffix), via a temporary file."""
+    """Write episode `index` as .mp4 or .gif (by suffix), via a temporary file.
+
+    The name is checked before any frame is rendered, so a typo costs no waiting.
+    """
     import imageio.v3 as iio
 
+    out = Path(out)
+    if out.suffix.lower() not in VIDEO_SUFFIXES or out.is_dir():
+        raise ValueError(f"--out {out} must name a {' or '.join(VIDEO_SUFFIXES)} file")
     with EpisodeStore.open(store_path) as store:
+        if store.n_episodes == 0:
+            raise ValueError(f"{store_path} holds no episodes to view")
         if not 0 <= index < store.n_episodes:
             raise ValueError(
                 f"{store_path} has episodes 0-{store.n_episodes - 1}; there is no episode {index}"
             )
         frames = episode_frames(store, index)
         fps = float(store.attrs["control_hz"])
-    out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.stem + ".partial" + out.suffix)
     stack = np.stack(frames)
@@ -107,7 +116,11 @@ def write_episode_video(store_path: str | Path, index: int, out: str | Path) -> 
 
 
 def plot_actions(store_path: str | Path, out: str | Path, max_episodes: int = 50) -> Path:
-    """All 10 action dimensions over time, one line per episode, as a PNG."""
+    """All 10 action dimensions over time, one line per episode, as a PNG (or any image
+    format matplotlib writes, by suffix; an unknown one is refused before any reading)."""
+    out = Path(out)
+    if out.suffix.lower().lstrip(".") not in FigureCanvasAgg.get_supported_filetypes():
+        raise ValueError(f"--actions-plot {out} must name an image file, e.g. actions.png")
     with EpisodeStore.open(store_path) as store:
         n = min(store.n_episodes, max_episodes)
         if n == 0:
@@ -124,7 +137,6 @@ def plot_actions(store_path: str | Path, out: str | Path, max_episodes: int = 50
         ax.set_xlabel("time (s)", fontsize=8)
     fig.suptitle(f"actions of {n} episodes ({Path(store_path).name})", fontsize=10)
     fig.tight_layout()
-    out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)
     plt.close(fig)

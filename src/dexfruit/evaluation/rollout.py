@@ -23,6 +23,7 @@ from tqdm import tqdm
 from dexfruit.sim.controllers import CONTROLLERS
 from dexfruit.sim.env import PickPlaceEnv
 from dexfruit.sim.probe import stiffness_pct
+from dexfruit.sim.world import WorldConfig
 from dexfruit.tactile import difference_image
 
 
@@ -31,7 +32,7 @@ class RolloutConfig:
     controller: str = "scripted"
     fruit: str = "strawberry"
     size: str = "medium"
-    episodes: int = 5
+    episodes: int = 10
     seed: int = 0
     same_fruit: bool = False
     image_size: int = 96
@@ -126,17 +127,29 @@ def run_rollouts(
     """
     if config.episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {config.episodes}")
+    if config.max_steps < 1:  # zero-step episodes would report every one a miss
+        raise ValueError(f"max_steps must be at least 1, got {config.max_steps}")
+    if config.checkpoint is None and (
+        config.samples != 1 or config.latency_steps != 0 or config.device != "cpu"
+    ):
+        raise ValueError(
+            "--samples, --latency-steps and --device set how a trained policy runs; pass "
+            "--checkpoint, or leave them out for a scripted controller"
+        )
     if video_path is not None:
         check_video_path(video_path)
+    world = WorldConfig(  # checked here, before any episode
+        image_size=config.image_size,
+        tactile_size=config.tactile_size,
+        start_spread=config.start_spread,
+        tactile_config=config.tactile_config,
+    )
     env = PickPlaceEnv(
         fruit=config.fruit,
         size=config.size,
         same_fruit=config.same_fruit,
         max_steps=config.max_steps,
-        image_size=config.image_size,
-        tactile_size=config.tactile_size,
-        start_spread=config.start_spread,
-        tactile_config=config.tactile_config,
+        config=world,
         privileged_state=True,  # read only by the low-dimensional reference policy
     )
     if controller is None:

@@ -79,26 +79,73 @@ def mask_polygons(mask: np.ndarray) -> list[np.ndarray]:
     return polygons
 
 
-def export_yolo_dataset(scan_dirs: list[Path], out_dir: Path, val_share: float = 0.2) -> Path:
+def export_yolo_dataset(
+    scan_dirs: list[Path], out_dir: Path, val_share: float = 0.2, overwrite: bool = False
+) -> Path:
     """Frames + bruise masks of scans (folders with images/ and masks/bruise_*.png) -> an
     ultralytics segmentation dataset (class 0 "bruise"); returns its dataset.yaml.
 
     Every round(1 / val_share)-th frame of each scan goes to validation. Neighbouring frames
     of an orbit look alike, so validation scores are optimistic: hold out whole scans for an
     honest number. Frames without bruises get empty label files (negatives).
+
+    The dataset is built beside `out_dir` and moved into place when complete. An earlier
+    dataset there is replaced only with ``overwrite``; a folder holding anything else, or
+    overlapping a scan, is refused (replacing it would delete the user's files or frames).
     """
     if not scan_dirs:
         raise FruitSplatError("no scan folders given to export a bruise dataset from")
     if not 0.0 < val_share < 1.0:
         raise FruitSplatError(f"val_share={val_share} must lie between 0 and 1")
-    out_dir = Path(out_dir)
+    out_dir, scans = Path(out_dir), [Path(s) for s in scan_dirs]
+    _check_dataset_folder(out_dir, scans, overwrite)
+    staging = out_dir.with_name(f".{out_dir.name}.exporting-{os.getpid()}")
+    shutil.rmtree(staging, ignore_errors=True)
+    try:
+        _write_yolo_dataset(scans, staging, out_dir, val_share)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    replaced = out_dir.with_name(f".{out_dir.name}.replaced-{os.getpid()}")
+    if out_dir.exists():
+        os.replace(out_dir, replaced)
+    os.replace(staging, out_dir)
+    shutil.rmtree(replaced, ignore_errors=True)
+    return out_dir / "dataset.yaml"
+
+
+def _check_dataset_folder(out_dir: Path, scans: list[Path], overwrite: bool) -> None:
+    """Refuse an `out_dir` whose replacement would lose anything but an earlier dataset."""
+    for scan in scans:
+        a, b = out_dir.resolve(), scan.resolve()
+        if a.is_relative_to(b) or b.is_relative_to(a):
+            raise FruitSplatError(
+                f"--out {out_dir} overlaps the scan {scan}; write the dataset to a folder of "
+                "its own (nothing was changed)"
+            )
+    if out_dir.exists() and not out_dir.is_dir():
+        raise FruitSplatError(f"--out {out_dir} is a file; a dataset is a folder")
+    if out_dir.is_dir() and any(out_dir.iterdir()):
+        if not (out_dir / "dataset.yaml").is_file():
+            raise FruitSplatError(
+                f"{out_dir} holds files but no dataset.yaml, so it is not an earlier dataset; "
+                "export into a new folder (nothing was changed)"
+            )
+        if not overwrite:
+            raise FruitSplatError(
+                f"{out_dir} holds an earlier dataset; pass --overwrite to replace it, or "
+                "choose another --out (nothing was changed)"
+            )
+
+
+def _write_yolo_dataset(scans: list[Path], folder: Path, final: Path, val_share: float) -> None:
+    """The dataset into `folder`, its dataset.yaml naming `final`, where it will live."""
     for sub in ("images", "labels"):
-        shutil.rmtree(out_dir / sub, ignore_errors=True)
         for split in ("train", "val"):
-            (out_dir / sub / split).mkdir(parents=True)
+            (folder / sub / split).mkdir(parents=True)
     every = max(2, round(1.0 / val_share))
     counts = {"train": 0, "val": 0}
-    for scan in map(Path, scan_dirs):
+    for scan in scans:
         images = sorted((scan / "images").glob("*.png")) + sorted((scan / "images").glob("*.jpg"))
         if not images:
             raise FruitSplatError(f"no images in {scan / 'images'}; a scan folder holds images/")
@@ -112,27 +159,23 @@ def export_yolo_dataset(scan_dirs: list[Path], out_dir: Path, val_share: float =
         for i, image in enumerate(tqdm(images, desc=f"export {scan.name}", unit="img")):
             split = "val" if i % every == every // 2 else "train"
             name = f"{scan.name}_{image.stem}"
-            shutil.copyfile(image, out_dir / "images" / split / f"{name}{image.suffix}")
+            shutil.copyfile(image, folder / "images" / split / f"{name}{image.suffix}")
             mask = np.asarray(Image.open(bruise_mask_path(scan, image)).convert("L")) > 127
             lines = [
                 "0 " + " ".join(f"{v:.6f}" for v in polygon.ravel())
                 for polygon in mask_polygons(mask)
             ]
-            (out_dir / "labels" / split / f"{name}.txt").write_text(
-                "".join(f"{x}\n" for x in lines)
-            )
+            (folder / "labels" / split / f"{name}.txt").write_text("".join(f"{x}\n" for x in lines))
             counts[split] += 1
-    yaml = out_dir / "dataset.yaml"
-    yaml.write_text(
+    (folder / "dataset.yaml").write_text(
         f"# {counts['train']} train / {counts['val']} val frames from "
-        f"{', '.join(Path(s).name for s in scan_dirs)}\n"
-        f"path: {out_dir.resolve()}\n"
+        f"{', '.join(scan.name for scan in scans)}\n"
+        f"path: {final.resolve()}\n"
         "train: images/train\n"
         "val: images/val\n"
         "names:\n"
         f"  0: {CLASS_NAME}\n"
     )
-    return yaml
 
 
 def train_bruise_model(

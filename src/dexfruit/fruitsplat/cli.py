@@ -97,7 +97,7 @@ def _train_bruise_unet(args: argparse.Namespace) -> int:
 def _export_bruise_dataset(args: argparse.Namespace) -> int:
     from dexfruit.fruitsplat.bruise_model import export_yolo_dataset
 
-    print(export_yolo_dataset(args.scans, args.out, args.val_share))
+    print(export_yolo_dataset(args.scans, args.out, args.val_share, args.overwrite))
     return 0
 
 
@@ -133,7 +133,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--poses", type=Path, help="known poses (nerfstudio transforms.json)")
     run.add_argument("--steps", type=int, help="training steps (default 10000; --quick 2000)")
     run.add_argument("--quick", action="store_true", help="the CPU setting: 160 px, 2000 steps")
-    run.add_argument("--frames", type=int, default=60, help="frames to sample (default 60)")
+    run.add_argument(
+        "--frames",
+        type=int,
+        default=60,
+        help="frames to use, evenly spread (default 60; with --poses, of those it lists)",
+    )
     run.add_argument("--max-size", type=int, help="downscale frames to this longer side (px)")
     run.add_argument(
         "--fruit-masks",
@@ -226,6 +231,11 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("scans", type=Path, nargs="+")
     export.add_argument("--out", type=Path, required=True)
     export.add_argument("--val-share", type=float, default=0.2)
+    export.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an earlier dataset in --out (kept if this export fails)",
+    )
     export.set_defaults(func=_export_bruise_dataset)
     return parser
 

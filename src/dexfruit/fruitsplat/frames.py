@@ -122,7 +122,7 @@ def _downscale(image: np.ndarray, max_size: int | None) -> np.ndarray:
     return cv2.resize(image, size, interpolation=cv2.INTER_AREA)
 
 
-def _even(n_total: int, n: int) -> np.ndarray:
+def even_indices(n_total: int, n: int) -> np.ndarray:
     """Indices of `n` evenly spaced items of `n_total` (all of them if fewer)."""
     if n_total <= n:
         return np.arange(n_total)
@@ -138,7 +138,7 @@ def _folder_candidates(
             f"no images ({', '.join(IMAGE_SUFFIXES)}) in {folder}; pass a folder of frames "
             "or a video file"
         )
-    chosen = [files[i] for i in _even(len(files), n)]
+    chosen = [files[i] for i in even_indices(len(files), n)]
     sizes = sorted({_image_size(p) for p in chosen})
     if len(sizes) > 1:
         listed = ", ".join(f"{w}x{h}" for w, h in sizes)
@@ -171,7 +171,7 @@ def _video_candidates(
             total += 1
     if total == 0:
         raise FruitSplatError(_unreadable(video, "it holds zero decodable frames"))
-    wanted = set(_even(total, n).tolist())
+    wanted = set(even_indices(total, n).tolist())
     frames = []
     with _open_video(video) as cap:
         for index in tqdm(range(total), desc="decode", unit="frame", disable=not progress):

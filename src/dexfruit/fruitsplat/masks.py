@@ -55,9 +55,9 @@ class YoloBruiseMasker:
 
     def __init__(self, weights: Path, conf: float = 0.25, imgsz: int | None = None) -> None:
         weights = Path(weights)
-        if not weights.is_file():
+        if not weights.is_file() or weights.suffix != ".pt":
             raise FruitSplatError(
-                f"no YOLO weights at {weights}; train them with `train_bruise_model` "
+                f"no YOLO weights (.pt) at {weights}; train them with `train_bruise_model` "
                 "(bruise_model.py) or use the default colour bruise masker ('colour')"
             )
         from dexfruit.fruitsplat.bruise_model import ultralytics_offline
@@ -66,7 +66,14 @@ class YoloBruiseMasker:
         from ultralytics import YOLO
 
         self.weights, self.conf, self.imgsz = weights, conf, imgsz
-        self.model = YOLO(str(weights), task="segment")
+        try:
+            self.model = YOLO(str(weights), task="segment")
+        except Exception as err:  # a damaged .pt: torch's and ultralytics' errors, any kind
+            first_line = str(err).partition("\n")[0]
+            raise FruitSplatError(
+                f"{weights} cannot be loaded as YOLO weights ({type(err).__name__}: "
+                f"{first_line}); pass the best.pt that train_bruise_model wrote"
+            ) from err
 
     def describe(self) -> dict:
         return {

@@ -3,14 +3,15 @@
 Each stage writes into the run folder (frames/, masks/, sfm/, transforms.json), so a user
 can inspect or replace any of them. `report.json`, `splat.ply` and `index.html` are
 written last. A folder that already holds them is refused unless ``overwrite``; then the
-earlier results are set aside and put back if the new run fails, so a failed run loses
-nothing and leaves no result that looks like its own.
+earlier run (its results and its stages' outputs) is set aside and put back if the new
+run fails, so a failed run loses nothing and leaves no result that looks like its own.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -23,8 +24,14 @@ from dexfruit.fruitsplat.analysis import BruiseThresholds, bruise_metrics
 from dexfruit.fruitsplat.cameras import Camera, read_transforms, write_transforms
 from dexfruit.fruitsplat.errors import FruitSplatError
 from dexfruit.fruitsplat.evaluate import evaluate_views
-from dexfruit.fruitsplat.frames import extract_frames, load_image
-from dexfruit.fruitsplat.masks import compute_masks, make_bruise_masker, make_fruit_masker
+from dexfruit.fruitsplat.frames import MIN_FRAMES, even_indices, extract_frames, load_image
+from dexfruit.fruitsplat.masks import (
+    BruiseMasker,
+    FruitMasker,
+    compute_masks,
+    make_bruise_masker,
+    make_fruit_masker,
+)
 from dexfruit.fruitsplat.ply import write_ply
 from dexfruit.fruitsplat.report import write_run_report
 from dexfruit.fruitsplat.sfm import estimate_poses
@@ -51,7 +58,7 @@ class RunConfig:
     blur_drop: float = 0.1
     """Share of candidate frames dropped as the blurriest (variance of Laplacian)."""
     poses: str | None = None
-    """A known transforms.json: skip SfM and use its frames."""
+    """A known transforms.json: skip SfM and use `n_frames` of its frames, evenly spread."""
     fruit_masks: str = "colour"
     bruise_masks: str = "colour"
     holdout_every: int = 8
@@ -59,8 +66,22 @@ class RunConfig:
     train: TrainConfig = field(default_factory=TrainConfig)
     thresholds: BruiseThresholds = field(default_factory=BruiseThresholds)
 
+    def __post_init__(self) -> None:
+        if self.n_frames < MIN_FRAMES:
+            raise FruitSplatError(f"n_frames={self.n_frames} is too few; use at least {MIN_FRAMES}")
+        if self.max_size is not None and self.max_size < MIN_SIDE:
+            raise FruitSplatError(
+                f"max_size={self.max_size} px is too small; use at least {MIN_SIDE} (or none)"
+            )
+        if self.holdout_every < 0:
+            raise FruitSplatError(f"holdout_every={self.holdout_every} must be 0 (none) or more")
+
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+MIN_SIDE = 16
+"""Smallest frame side (px) a run downscales to: below it a fruit is a few pixels."""
 
 
 def quick_run_config(**overrides: Any) -> RunConfig:
@@ -77,14 +98,17 @@ def _scaled(camera: Camera, image_path: Path, height: int, width: int) -> Camera
 
 
 def _known_pose_frames(
-    source: Path, poses: Path, frames_dir: Path, max_size: int | None
-) -> list[Camera]:
-    """Copy (and downscale) the frames a transforms.json lists; cameras follow the copies.
+    source: Path, poses: Path, frames_dir: Path, n_frames: int, max_size: int | None
+) -> tuple[list[Camera], int]:
+    """Copy (and downscale) ``n_frames`` of the frames a transforms.json lists, evenly
+    spread (all if it lists fewer); cameras follow the copies. Returns them and how many
+    frames the file lists, so the report can state both.
 
     The frames must be the ones in ``source``, so that the report's source is what was
     reconstructed.
     """
-    cameras = read_transforms(poses)
+    listed = read_transforms(poses)
+    cameras = [listed[i] for i in even_indices(len(listed), n_frames)]
     outside = [
         c.image_path for c in cameras if not c.image_path.resolve().is_relative_to(source.resolve())
     ]
@@ -94,7 +118,7 @@ def _known_pose_frames(
             + (
                 f"{source} is not a folder"
                 if not source.is_dir()
-                else f"{outside[0]} ({len(outside)} of {len(cameras)}) is not in {source}"
+                else f"{outside[0]} ({len(outside)} of {len(cameras)} used) is not in {source}"
             )
         )
     frames_dir.mkdir(parents=True, exist_ok=True)
@@ -108,7 +132,7 @@ def _known_pose_frames(
         path = frames_dir / f"{cam.name}.png"
         image.save(path)
         out.append(_scaled(cam, path, image.height, image.width))
-    return out
+    return out, len(listed)
 
 
 def upright(cameras: list[Camera]) -> tuple[list[Camera], np.ndarray]:
@@ -156,6 +180,15 @@ def holdout_split(items: list[T], holdout_every: int) -> tuple[list[T], list[T]]
 
 RESULTS = ("report.json", "splat.ply", "index.html")
 """A run's results, written last (`run`): a folder holding them holds a finished run."""
+STAGES = ("config.json", "frames", "masks", "sfm", "transforms.json")
+"""What a run writes before its results: set aside with them when a run is replaced."""
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    else:
+        path.unlink(missing_ok=True)
 
 
 def run(
@@ -163,36 +196,57 @@ def run(
 ) -> dict[str, Any]:
     """The whole pipeline; returns the report written to `out/report.json`.
 
-    An ``out`` holding an earlier run's results is refused unless ``overwrite``.
+    An ``out`` holding an earlier run's results is refused unless ``overwrite``. A failed
+    run into a new folder leaves its stages' outputs there to inspect; one that replaces
+    an earlier run (or what an earlier run left) leaves that as it was, and nothing of its
+    own.
     """
     source, out = Path(source), Path(out)
     if not source.exists():
         raise FruitSplatError(f"{source} does not exist (give a video or a folder of frames)")
+    if out.exists() and not out.is_dir():
+        raise FruitSplatError(f"--out {out} is a file; a run writes a folder")
     finished = [name for name in RESULTS if (out / name).exists()]
     if finished and not overwrite:
         raise FruitSplatError(
             f"{out} holds an earlier run ({finished[0]}); pass --overwrite to replace it, "
             "or choose another --out (nothing was changed)"
         )
-    earlier = [out / name for name in (*RESULTS, "config.json") if (out / name).exists()]
+    earlier = [out / name for name in (*RESULTS, *STAGES) if (out / name).exists()]
+    inputs = [source, *([Path(config.poses)] if config.poses else [])]
+    for path in earlier:
+        inside = [p for p in inputs if p.resolve().is_relative_to(path.resolve())]
+        if inside:
+            raise FruitSplatError(
+                f"{inside[0]} is part of the earlier run in {out}, which this run would "
+                "replace; copy it out of the run folder first (nothing was changed)"
+            )
+    # Built first, so that a mistyped masker or missing weights fail before any work.
+    maskers = make_fruit_masker(config.fruit_masks), make_bruise_masker(config.bruise_masks)
     out.mkdir(parents=True, exist_ok=True)
     kept = [path.with_name(path.name + ".previous") for path in earlier]
     for path, previous in zip(earlier, kept, strict=True):
         os.replace(path, previous)
     try:
-        report = _run(source, out, config, progress)
+        report = _run(source, out, config, maskers, progress)
     except BaseException:
-        for name in (*RESULTS, "config.json"):
-            (out / name).unlink(missing_ok=True)
+        for name in (*RESULTS, *STAGES) if earlier else (*RESULTS, "config.json"):
+            _remove(out / name)
         for path, previous in zip(earlier, kept, strict=True):
             os.replace(previous, path)
         raise
     for previous in kept:
-        previous.unlink()
+        _remove(previous)
     return report
 
 
-def _run(source: Path, out: Path, config: RunConfig, progress: bool) -> dict[str, Any]:
+def _run(
+    source: Path,
+    out: Path,
+    config: RunConfig,
+    maskers: tuple[FruitMasker, BruiseMasker],
+    progress: bool,
+) -> dict[str, Any]:
     (out / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
     timings: dict[str, float] = {}
     started = time.perf_counter()
@@ -204,23 +258,20 @@ def _run(source: Path, out: Path, config: RunConfig, progress: bool) -> dict[str
         started = now
 
     frames_dir = out / "frames"
+    sfm_info: dict[str, Any] = {"poses": "known" if config.poses else "sfm"}
     if config.poses:
-        cameras = _known_pose_frames(source, Path(config.poses), frames_dir, config.max_size)
+        cameras, listed = _known_pose_frames(
+            source, Path(config.poses), frames_dir, config.n_frames, config.max_size
+        )
         frames = [c.image_path for c in cameras]
+        sfm_info["listed"] = listed
     else:
         frames = extract_frames(
             source, frames_dir, config.n_frames, config.max_size, config.blur_drop, progress
         )
     lap("frames")
-    masks = compute_masks(
-        frames,
-        out / "masks",
-        make_fruit_masker(config.fruit_masks),
-        make_bruise_masker(config.bruise_masks),
-        progress,
-    )
+    masks = compute_masks(frames, out / "masks", *maskers, progress)
     lap("masks")
-    sfm_info: dict[str, Any] = {"poses": "known" if config.poses else "sfm"}
     scene_points = None
     if not config.poses:
         result = estimate_poses(frames, out / "sfm", [f for f, _ in masks], progress=progress)

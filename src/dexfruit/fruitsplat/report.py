@@ -232,6 +232,10 @@ def compare_runs(
     compare.json (the returned dict) and compare.html to `out_dir`, by default `post_dir`
     (the comparison belongs with the later scan).
     """
+    if Path(pre_dir).resolve() == Path(post_dir).resolve():
+        raise FruitSplatError(
+            f"{pre_dir} is both the before and the after run; compare two scans of the fruit"
+        )
     pre_splat, pre_report = _load_run(pre_dir)
     post_splat, post_report = _load_run(post_dir)
     thresholds = thresholds or _thresholds(pre_report, Path(pre_dir) / "report.json")

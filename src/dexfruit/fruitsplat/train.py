@@ -96,6 +96,10 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.steps < 1 or not 0 <= self.sh_degree <= 3:
             raise ValueError("need steps >= 1 and 0 <= sh_degree <= 3")
+        try:  # a mistyped --device fails here, not after the frames and masks are made
+            torch.device(self.device)
+        except RuntimeError as err:
+            raise ValueError(f"unknown torch device {self.device!r} (cpu or cuda)") from err
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -122,13 +122,22 @@ def export_policy(source: str | Path, out: str | Path) -> Path:
 
     ``source`` may be a run directory (its last checkpoint); ``meta.json`` records which
     checkpoint it was. An existing ``out`` is replaced only once the new copy is complete;
-    other files in it (a model card) are kept.
+    other files in it (a model card) are kept. An ``out`` that is a file or a link, or
+    holds a training run or a zarr store, is refused: the copy would replace it, turning
+    e.g. a run's ``checkpoints/last`` link into a directory that ``--resume`` cannot use.
     """
     source = resolve_checkpoint(source)
     record = read_meta(source)
     if not (source / "ema.safetensors").is_file():
         raise CheckpointError(f"{source} has no EMA weights to export")
     out = Path(out)
+    if out.is_symlink() or (out.exists() and not out.is_dir()):
+        raise ValueError(f"{out} is a file or a link; export into a folder (nothing was changed)")
+    for marker, what in (("checkpoints", "a training run"), ("zarr.json", "a zarr store")):
+        if (out / marker).exists():
+            raise ValueError(
+                f"{out} holds {what}; export into a folder of its own (nothing was changed)"
+            )
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
     if tmp.exists():

@@ -38,6 +38,7 @@ from dexfruit.policy.checkpoint import (
     load_model,
     load_train_state,
     read_meta,
+    resolve_checkpoint,
     save_checkpoint,
 )
 from dexfruit.policy.config import PolicyConfig, add_arguments, make_config
@@ -229,6 +230,8 @@ def train(
     """
     out = Path(out_dir)
     ckpt_dir = out / "checkpoints"
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file; a training run is a directory")
     if not resume and any((out / name).exists() for name in ("checkpoints", "metrics.csv")):
         raise ValueError(
             f"{out} already holds a training run; pass --resume to continue it, or choose "
@@ -236,6 +239,10 @@ def train(
         )
     if resume and not (ckpt_dir / LAST).is_symlink():
         raise ValueError(f"nothing to resume: {ckpt_dir / LAST} does not exist")
+    if init_from is not None and resume:
+        raise ValueError("choose one of resume (this run) and init_from (another run)")
+    if init_from is not None:  # a mistyped donor fails before the data is read
+        read_meta(resolve_checkpoint(init_from))
     # Without a GPU, accelerate treats torchrun's processes as one-process runs unless told
     # it is on the CPU: each would train alone and all would write the same run folder.
     several = int(os.environ.get("WORLD_SIZE", "1")) > 1
@@ -262,8 +269,6 @@ def train(
     if model.state_normalizer is not None:
         model.state_normalizer.fit(lowdim[FRUIT_STATE_KEY])
     start_epoch, state = 0, None
-    if init_from is not None and resume:
-        raise ValueError("choose one of resume (this run) and init_from (another run)")
     if init_from is not None:
         _warm_start(model, init_from)
         config.extra = {**config.extra, "init_from": str(Path(init_from).resolve())}

@@ -83,6 +83,17 @@ class CollectConfig:
     default (0 = one speed). The window cannot show it, yet a policy cloned from demos
     without it failed in closed loop (`Variability`)."""
 
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be at least 1, got {self.episodes}")
+        if self.max_steps < 1:
+            raise ValueError(f"max_steps must be at least 1, got {self.max_steps}")
+        for name in ("action_noise", "gripper_noise"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0.0 <= self.gripper_pause_rate <= 1.0:
+            raise ValueError(f"gripper_pause_rate must be in [0, 1], got {self.gripper_pause_rate}")
+
 
 class SmoothNoise:
     """First-order (Ornstein-Uhlenbeck) noise with stationary std ``std`` per axis.

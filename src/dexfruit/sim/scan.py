@@ -57,13 +57,15 @@ class ScanConfig:
     def __post_init__(self) -> None:
         if self.frames < MIN_FRAMES:
             raise ValueError(f"a scan needs at least {MIN_FRAMES} frames, got {self.frames}")
-        if self.size < MIN_SIZE:
-            raise ValueError(f"scan images must be at least {MIN_SIZE} px, got {self.size}")
+        if not MIN_SIZE <= self.size <= MAX_SIZE:
+            raise ValueError(f"scan images must be {MIN_SIZE}-{MAX_SIZE} px, got {self.size}")
 
 
 MIN_FRAMES = 3
 """Fewest views from which a reconstruction can triangulate anything."""
 MIN_SIZE = 32
+MAX_SIZE = 4096
+"""Largest scan image side (px): MuJoCo's offscreen buffer cannot be made much larger."""
 """Smallest image side (px) on which a fruit still covers more than a few pixels."""
 
 
@@ -279,7 +281,9 @@ def scan_fruit(
     out = Path(out)
     if grasps < 0:
         raise ValueError(f"grasps must be 0 or more, got {grasps}")
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out} is a file; a scan writes a folder")
+    if out.exists() and any(out.iterdir()):
         raise ValueError(f"{out} is not empty; scan into a new folder")
     config = config or ScanConfig()
     env = PickPlaceEnv(fruit=fruit, size=size, image_size=32, tactile_size=48)

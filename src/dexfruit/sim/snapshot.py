@@ -27,8 +27,8 @@ def _labelled_row(images: list[np.ndarray], size: int) -> np.ndarray:
 
 def write_snapshots(out: Path, fruit: str = "strawberry", size: str = "medium", seed: int = 0):
     """Write scene.png, wrist.png and tactile.png (before / at contact); returns the paths."""
-    out.mkdir(parents=True, exist_ok=True)
     env = PickPlaceEnv(fruit=fruit, size=size, image_size=224, tactile_size=224)
+    out.mkdir(parents=True, exist_ok=True)
     obs, info = env.reset(seed=seed)
     controller = TactileGrasp(env.world.catalogue, env.world.catalogue.fruit(fruit))
     controller.reset(obs, info)

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 import mujoco
 import numpy as np
 
+from dexfruit.data.store import MIN_IMAGE_SIDE
 from dexfruit.rotations import matrix_to_rot6d
 from dexfruit.sim import damage as dmg
 from dexfruit.sim.catalogue import (
@@ -87,7 +88,12 @@ class WorldConfig:
     world where only vision tells where the fruit is."""
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.start_spread <= START_SPREAD_MAX:
+        if min(self.image_size, self.tactile_size) < MIN_IMAGE_SIDE:
+            raise ValueError(
+                f"image sizes must be at least {MIN_IMAGE_SIDE} px, got {self.image_size} "
+                f"(wrist) and {self.tactile_size} (tactile)"
+            )
+        if not self.start_spread >= 0.0 or self.start_spread > START_SPREAD_MAX:
             raise ValueError(
                 f"start_spread must be in [0, {START_SPREAD_MAX}] m (the pedestal stays on the "
                 f"start square), got {self.start_spread}"
