@@ -44,8 +44,9 @@ NEAR = 0.03
 """Within this distance (m) of the grasp point the wrist is "near" the fruit."""
 
 
-def windows(store: EpisodeStore, mask: np.ndarray, config: PolicyConfig):
-    """Features (two steps) and chunk targets (horizon, 4) of every step of the episodes."""
+def windows(store: EpisodeStore, mask: np.ndarray, config: PolicyConfig, relative: bool = False):
+    """Features (two steps) and chunk targets (horizon, 4) of every step of the episodes;
+    with ``relative`` the targets are offsets from the latest measured wrist and jaw."""
     n = store.n_frames
     pose, action = store.array("pose")[:n], store.array("action")[:n]
     state, energy = store.array(FRUIT_STATE_KEY)[:n], store.array("contact_energy")[:n]
@@ -57,17 +58,23 @@ def windows(store: EpisodeStore, mask: np.ndarray, config: PolicyConfig):
         step = np.concatenate([p[:, TARGET_DIMS], tool_relative_state(state[s], p), log_e], 1)
         chunk = chunk_steps(len(p), config)
         features.append(step[chunk[:, : config.n_obs_steps]].reshape(len(p), -1))
-        targets.append(action[s][chunk][..., TARGET_DIMS])
+        target = action[s][chunk][..., TARGET_DIMS]
+        if relative:
+            target = target - p[chunk[:, config.n_obs_steps - 1]][:, None, TARGET_DIMS]
+        targets.append(target)
     return torch.from_numpy(np.concatenate(features)), torch.from_numpy(np.concatenate(targets))
 
 
 class RegressorPolicy:
     """The regressor as a controller: the latest two observations -> ``execute`` actions."""
 
-    def __init__(self, net, scales, config: PolicyConfig, execute: int) -> None:
+    def __init__(
+        self, net, scales, config: PolicyConfig, execute: int, relative: bool = False
+    ) -> None:
         from dexfruit.sim.world import TOP_DOWN
 
         self.net, self.scales, self.config, self.execute = net, scales, config, execute
+        self.relative = relative
         self.rot6d = matrix_to_rot6d(TOP_DOWN)
 
     def reset(self, obs: dict, info: dict, rng=None) -> None:
@@ -93,6 +100,8 @@ class RegressorPolicy:
         if not self.queue:
             x = torch.from_numpy(np.concatenate([self.features(o) for o in self.history]))
             chunk = self.predict(x[None])[0].numpy()
+            if self.relative:
+                chunk = chunk + obs["pose"][TARGET_DIMS]
             start = self.config.n_obs_steps - 1
             self.queue = [
                 np.concatenate([c[:3], self.rot6d, [np.clip(c[3], 0.0, 1.0)]])
@@ -117,7 +126,13 @@ def closed_loop(policy: RegressorPolicy, episodes: int) -> None:
 
 
 def fit_regressor(
-    x: torch.Tensor, y: torch.Tensor, config: PolicyConfig, seed: int, steps: int, execute: int
+    x: torch.Tensor,
+    y: torch.Tensor,
+    config: PolicyConfig,
+    seed: int,
+    steps: int,
+    execute: int,
+    relative: bool = False,
 ) -> RegressorPolicy:
     """An MLP (two hidden layers of 512) fitted with MSE on standardised chunks (AdamW 1e-3,
     batches of 256), as a controller that executes ``execute`` chunk steps."""
@@ -139,17 +154,17 @@ def fit_regressor(
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
-    return RegressorPolicy(net, (x_mean, x_std, y_mean, y_std), config, execute)
+    return RegressorPolicy(net, (x_mean, x_std, y_mean, y_std), config, execute, relative)
 
 
-def measure(path: str, steps: int, seed: int, rollouts: int, execute: int) -> None:
+def measure(path: str, steps: int, seed: int, rollouts: int, execute: int, relative: bool) -> None:
     config = PolicyConfig()  # the window and horizon every policy uses
     store = EpisodeStore.open(path, mode="r")
     train, val = train_val_split(store.n_episodes, config.val_ratio, config.seed)
-    xt, yt = windows(store, train, config)
-    xv, yv = windows(store, val, config)
+    xt, yt = windows(store, train, config, relative)
+    xv, yv = windows(store, val, config, relative)
     started = time.perf_counter()
-    policy = fit_regressor(xt, yt, config, seed, steps, execute)
+    policy = fit_regressor(xt, yt, config, seed, steps, execute, relative)
     pred = policy.predict(xv)
     executed = slice(config.n_obs_steps - 1, config.n_obs_steps - 1 + config.n_action_steps)
     error = ((pred - yv) ** 2)[:, executed].numpy()
@@ -191,10 +206,15 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--rollouts", type=int, default=0, help="closed-loop fruit per size")
     parser.add_argument("--execute", type=int, default=8, help="chunk steps run per prediction")
+    parser.add_argument(
+        "--relative",
+        action="store_true",
+        help="predict the chunk as offsets from the latest measured wrist and jaw",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     for path in args.stores:
-        measure(path, args.steps, args.seed, args.rollouts, args.execute)
+        measure(path, args.steps, args.seed, args.rollouts, args.execute, args.relative)
 
 
 if __name__ == "__main__":
