@@ -169,6 +169,25 @@ def test_unet_command_wires_its_options(scans, tmp_path, capsys):
     assert json.loads((out / CONFIG).read_text())["val_iou"] is None  # one scan: none held out
 
 
+def test_a_trained_unet_is_replaced_only_with_overwrite_and_a_mismatched_pair_is_named(
+    scans, tmp_path
+):
+    small = UnetConfig(decoder_channels=(16, 8, 4), crop=32, steps=1, batch=2, seed=1)
+    out = tmp_path / "unet"
+    train_bruise_unet([scans / "damaged"], out, small, "cpu", False)
+    before = (out / WEIGHTS).read_bytes()
+    with pytest.raises(FruitSplatError, match="--overwrite"):
+        train_bruise_unet([scans / "damaged"], out, replace(small, seed=2), "cpu", False)
+    assert (out / WEIGHTS).read_bytes() == before
+    train_bruise_unet(
+        [scans / "damaged"], out, replace(small, seed=2), "cpu", False, overwrite=True
+    )
+    assert (out / WEIGHTS).read_bytes() != before
+    (out / WEIGHTS).write_bytes(before)  # as if killed between the weights and the config
+    with pytest.raises(FruitSplatError, match="not the file"):
+        load_bruise_unet(out)
+
+
 def test_unet_fine_tune_starts_from_the_given_model_and_keeps_its_shape(scans, tmp_path):
     small = UnetConfig(decoder_channels=(16, 8, 4), crop=32, steps=1, batch=2, seed=1)
     train_bruise_unet([scans / "damaged"], tmp_path / "start", small, "cpu", False)
@@ -220,7 +239,7 @@ def test_unet_refuses_unlabelled_scans_and_broken_models(scans, tmp_path, capsys
     broken = tmp_path / "broken"
     shutil.copytree(model, broken)
     (broken / WEIGHTS).write_bytes(b"truncated")
-    with pytest.raises(FruitSplatError, match="unreadable or does not fit"):
+    with pytest.raises(FruitSplatError, match="is damaged"):
         UnetBruiseMasker(broken)
     record = json.loads((model / CONFIG).read_text())
     record["config"]["decoder_channels"] = [8, 8, 8]

@@ -19,6 +19,7 @@ part of the fruit: downscale high-resolution photos first (fruit ~50-150 px acro
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from dataclasses import asdict, dataclass, replace
@@ -161,8 +162,13 @@ def train_bruise_unet(
     device: str | None = None,
     progress: bool = True,
     init_from: Path | None = None,
+    overwrite: bool = False,
 ) -> dict:
     """Train on the scans' labelled frames; write the weights and config into `out_dir`.
+
+    A folder that already holds a U-Net is refused unless `overwrite`; its files are
+    replaced only once training has finished. The config records the weights' SHA-256, so
+    a pair left mismatched by a kill between the two writes is named on loading.
 
     With `init_from` (a `train_bruise_unet` folder) training starts from its weights, and
     its network shape replaces `config`'s; the other settings are `config`'s.
@@ -171,6 +177,12 @@ def train_bruise_unet(
     scans) and the model it started from. A NaN loss stops with an error and writes nothing.
     """
     scan_dirs = [Path(s) for s in scan_dirs]
+    earlier = [name for name in (WEIGHTS, CONFIG) if (Path(out_dir) / name).exists()]
+    if earlier and not overwrite:
+        raise FruitSplatError(
+            f"{out_dir} holds a bruise U-Net ({earlier[0]}); pass --overwrite to replace it, "
+            "or choose another --out (nothing was changed)"
+        )
     if not scan_dirs:
         raise FruitSplatError("no scan folders given to train the bruise U-Net on")
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
@@ -235,9 +247,11 @@ def train_bruise_unet(
         "init_from": str(Path(init_from).resolve()) if init_from is not None else None,
     }
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    weights = save(state)
+    record["weights_sha256"] = hashlib.sha256(weights).hexdigest()
     out_dir = Path(out_dir)
     with atomic_output(out_dir / WEIGHTS) as f:
-        f.write(save(state))
+        f.write(weights)
     with atomic_output(out_dir / CONFIG) as f:
         f.write((json.dumps(record, indent=1) + "\n").encode())
     return record
@@ -262,8 +276,15 @@ def load_bruise_unet(model_dir: Path, device: str = "cpu") -> tuple[nn.Module, U
     raw["decoder_channels"] = tuple(raw["decoder_channels"])
     config = UnetConfig(**raw)
     model = build_unet(config)
+    data = weights.read_bytes()
+    expected = record.get("weights_sha256")  # absent in folders written before it was kept
+    if expected is not None and hashlib.sha256(data).hexdigest() != expected:
+        raise FruitSplatError(
+            f"{weights} is damaged, or not the file {config_path} was written with (a "
+            "training interrupted between the two writes?); train again with --overwrite"
+        )
     try:
-        model.load_state_dict(load(weights.read_bytes()))
+        model.load_state_dict(load(data))
     except (RuntimeError, ValueError, SafetensorError) as error:
         raise FruitSplatError(
             f"{weights} is unreadable or does not fit the network in {config_path}: {error}"

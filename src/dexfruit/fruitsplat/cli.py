@@ -82,7 +82,13 @@ def _train_bruise_unet(args: argparse.Namespace) -> int:
 
     config = UnetConfig(steps=args.steps, lr=args.lr, val_share=args.val_share, seed=args.seed)
     record = train_bruise_unet(
-        args.scans, args.out, config, args.device, not args.no_progress, args.init_from
+        args.scans,
+        args.out,
+        config,
+        args.device,
+        not args.no_progress,
+        args.init_from,
+        overwrite=args.overwrite,
     )
     val = record["val_iou"]
     print(
@@ -219,6 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--val-share", type=float, default=0.15, help="share of scans held out (default 0.15)"
     )
     unet.add_argument("--seed", type=int, default=0)
+    unet.add_argument("--overwrite", action="store_true", help="replace a U-Net already in --out")
     unet.add_argument("--device", help="cpu or cuda (default: cuda if available)")
     unet.add_argument("--no-progress", action="store_true")
     unet.set_defaults(func=_train_bruise_unet)
