@@ -1,8 +1,9 @@
-"""Atomic file output, the one way every DexFruit writer replaces a file."""
+"""Atomic file and folder output, the one way every DexFruit writer replaces one."""
 
 from __future__ import annotations
 
 import os
+import shutil
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -29,3 +30,17 @@ def atomic_output(path: Path) -> Iterator[BinaryIO]:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def replace_folder(staging: Path, out: Path) -> None:
+    """Move a complete ``staging`` folder to ``out``, replacing the folder there.
+
+    The earlier folder is renamed aside before the new one moves in and deleted only after,
+    so ``out`` is never a half-written or half-deleted folder.
+    """
+    staging, out = Path(staging), Path(out)
+    replaced = out.with_name(f".{out.name}.replaced-{os.getpid()}")
+    if out.exists():
+        os.replace(out, replaced)
+    os.replace(staging, out)
+    shutil.rmtree(replaced, ignore_errors=True)

@@ -36,6 +36,7 @@ from zarr.core.buffer import Buffer
 from zarr.storage import LocalStore
 
 from dexfruit import __version__
+from dexfruit.files import replace_folder
 from dexfruit.rotations import POSE_DIM
 from dexfruit.tactile import tactile_energy
 
@@ -781,11 +782,7 @@ def merge_stores(inputs: Sequence[str | Path], out: str | Path, *, overwrite: bo
     except BaseException:
         shutil.rmtree(building, ignore_errors=True)
         raise
-    old = out.with_name(f".{out.name}.replaced-{os.getpid()}")
-    if out.exists():
-        os.replace(out, old)
-    os.replace(building, out)
-    shutil.rmtree(old, ignore_errors=True)
+    replace_folder(building, out)
     return n_episodes
 
 

@@ -20,6 +20,7 @@ import numpy as np
 from PIL import Image
 from tqdm import tqdm
 
+from dexfruit.files import replace_folder
 from dexfruit.fruitsplat.errors import FruitSplatError
 
 CLASS_NAME = "bruise"
@@ -106,11 +107,7 @@ def export_yolo_dataset(
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
-    replaced = out_dir.with_name(f".{out_dir.name}.replaced-{os.getpid()}")
-    if out_dir.exists():
-        os.replace(out_dir, replaced)
-    os.replace(staging, out_dir)
-    shutil.rmtree(replaced, ignore_errors=True)
+    replace_folder(staging, out_dir)
     return out_dir / "dataset.yaml"
 
 
