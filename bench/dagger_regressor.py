@@ -36,7 +36,7 @@ from dexfruit.data import EpisodeStore
 from dexfruit.data.sampler import train_val_split
 from dexfruit.policy.config import PolicyConfig
 from dexfruit.policy.dataset import chunk_steps
-from dexfruit.sim.controllers import Phase, TactileGrasp, expert
+from dexfruit.sim.controllers import GraspConfig, Phase, TactileGrasp, expert
 from dexfruit.sim.env import GOAL_CENTER, GOAL_HALF_SIZE, PickPlaceEnv
 
 SIZES = ("small", "medium", "large")
@@ -185,7 +185,9 @@ def main() -> None:
     parser.add_argument("--rollouts", type=int, default=60, help="shadowed rollouts per round")
     parser.add_argument("--episodes", type=int, default=24, help="evaluation fruit per size")
     parser.add_argument("--steps", type=int, default=4000, help="regressor training steps")
-    parser.add_argument("--safety-factor", type=float, default=2.0, help="the shadow's hold")
+    parser.add_argument(
+        "--safety-factor", type=float, default=GraspConfig.safety_factor, help="the shadow's hold"
+    )
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument(
         "--relative", action="store_true", help="chunks as offsets from the measured wrist and jaw"

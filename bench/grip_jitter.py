@@ -7,7 +7,7 @@ strawberries, sizes in turn, on seeds 7100+ (no demo or evaluation seed). A lear
 jaw error is 0.04-0.05 RMS (docs/policy.md), so a grip that only survives far less cannot be
 imitated, however good the policy.
 
-    python bench/grip_jitter.py [--jaw-noise 0 0.002 0.005 0.01 0.02] [--safety-factor 2]
+    python bench/grip_jitter.py [--jaw-noise 0 0.002 0.005 0.01 0.02] [--safety-factor 3]
     python bench/grip_jitter.py --catalogue my_fruits.toml   # e.g. another jaw servo
 """
 
@@ -22,7 +22,7 @@ from dataclasses import replace  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from dexfruit.sim.controllers import expert  # noqa: E402
+from dexfruit.sim.controllers import GraspConfig, expert  # noqa: E402
 from dexfruit.sim.env import PickPlaceEnv  # noqa: E402
 
 SIZES = ("small", "medium", "large")
@@ -38,7 +38,9 @@ def main() -> None:
     )
     parser.add_argument("--wrist-noise", type=float, default=0.0, help="per-axis std (m)")
     parser.add_argument("--episodes", type=int, default=9, help="fresh strawberries per level")
-    parser.add_argument("--safety-factor", type=float, default=2.0, help="the expert's hold")
+    parser.add_argument(
+        "--safety-factor", type=float, default=GraspConfig.safety_factor, help="the expert's hold"
+    )
     parser.add_argument("--catalogue", help="fruit catalogue file (default: the bundled one)")
     parser.add_argument("--noslip", type=int, default=0, help="MuJoCo noslip_iterations")
     args = parser.parse_args()

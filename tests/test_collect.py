@@ -13,7 +13,9 @@ from hypothesis import strategies as st
 
 from dexfruit.cli import main
 from dexfruit.data import EpisodeStore, store_info, validate_store
+from dexfruit.sim.catalogue import load_catalogue
 from dexfruit.sim.collect import JawPerturbation, SmoothNoise
+from dexfruit.sim.controllers import GraspConfig, TactileGrasp
 
 ARGS = ["--fruit", "tomato", "--size", "small", "--image-size", "32", "--tactile-size", "32"]
 
@@ -174,11 +176,18 @@ def test_dart_jaw_perturbation_is_recorded_and_kept_off_contact(tmp_path):
         assert store.attrs["collect"]["gripper_pause_rate"] == 0.2
         assert store.episode_info(0)["gripper_noise"] == 0.03
         ep = store.get_episode(0)
-    # The expert's label closes on from the measured jaw: while feeling (jaw between the
-    # fast close and contact) the command leads the measured closure by one small step.
-    feeling = (ep["action"][:, 9] > 0.26) & (ep["contact_energy"].max(axis=1) < 200)
+    # The expert's label closes on from the measured jaw, pauses or not: while feeling (jaw
+    # between the fast close and contact) the command leads the measured closure by one
+    # step at the feeling speed plus the servo deflection that presses with touch_force.
+    catalogue = load_catalogue()
+    grasp = TactileGrasp(catalogue, catalogue.fruit("tomato"))
+    step = GraspConfig().close_speed * 0.1 / catalogue.gripper.max_opening
+    feeling = (ep["action"][:, 9] > grasp.fast_closure + 0.01) & (
+        ep["contact_energy"].max(axis=1) < 200
+    )
     lead = ep["action"][feeling, 9] - ep["pose"][feeling, 9]
-    assert len(lead) > 3 and np.all(lead > 0) and np.all(lead < 0.02)
+    assert len(lead) > 3
+    assert np.allclose(lead, step + grasp.touch_press, atol=1e-3)
 
 
 def test_the_expert_draws_its_speed_per_episode_within_the_spread():

@@ -34,7 +34,6 @@ from dexfruit.data.store import EpisodeStore, KeySpec, StoreConfig, store_info
 from dexfruit.privileged import FRUIT_STATE_DIM, FRUIT_STATE_KEY
 from dexfruit.sim.controllers import SPEED_SPREAD, expert, obs_rotation
 from dexfruit.sim.env import PickPlaceEnv
-from dexfruit.tactile import TAU
 
 OBSERVED_KEYS = ("wrist_rgb", "tactile_left", "tactile_right", "pose", FRUIT_STATE_KEY)
 """Observation keys recorded at every step (the fruit state only for the reference policy)."""
@@ -168,7 +167,7 @@ def _record_episode(
             steps[key].append(obs[key])
         steps["action"].append(action)
         executed = action.copy()
-        touching = bool((info["tactile_energy"] >= TAU).any())
+        touching = bool((info["tactile_energy"] >= controller.config.feel).any())
         closing = bool(obs["pose"][9] > JAW_CLOSING)
         axis = obs_rotation(obs)[:, 1]
         across, along = across_noise.step(touching), along_noise.step(touching or closing)

@@ -1,13 +1,13 @@
 """Hand-written grasp controllers for the pick-and-place task (no learning).
 
 `TactileGrasp` closes the jaw slowly until both DenseTact images show contact
-(energy >= tau), then squeezes a small extra amount: the force that holds a fruit
-of the width it just felt against slipping (safety factor 2), divided by the
-fingertip's series stiffness. It adapts to every fruit size because the contact
-decides where the squeeze starts and how much is needed. `FixedGrasp` is the same
-motion with the jaw closed to one width, the kind's average fruit width less the
-average squeeze: what a policy that overfits to the average size does (paper
-Section V-D). It misses or drops small fruit and over-squeezes large ones.
+(energy >= tau), then closes the command further: the force that holds a fruit
+of the width it just felt against slipping (safety factor 3), divided by the
+series stiffness of fruit, gel dome and the compliant jaw servo. It adapts to every
+fruit size because the contact decides where the squeeze starts and how much is
+needed. `FixedGrasp` is the same motion with the jaw closed to one width, the kind's
+average fruit width less the average squeeze: what a policy that overfits to the
+average size does (paper Section V-D). It misses or drops small fruit and over-squeezes large ones.
 
 Both read the observation (pose and tactile images) and, for where to reach,
 the fruit's grasp point from `info` (the operator's eyes); neither sees forces.
@@ -64,8 +64,10 @@ class GraspConfig:
     close_speed: float = 0.008
     """Jaw closing speed while feeling for contact (m/s of opening): each command leads
     the measured jaw by this speed times one control period."""
-    safety_factor: float = 2.0
-    """Hold force / the force that just balances the heaviest fruit of the kind."""
+    safety_factor: float = 3.0
+    """Hold force / the force that just balances a fruit of the width felt. 3 keeps the
+    fruit through a 0.02 jaw-command jitter (bench/grip_jitter.py) and stays well below
+    the ~1 N per finger that bruises a strawberry."""
     arrive_tolerance: float = 0.004
     """The measured wrist is at a waypoint when this close (m) and still: then the jaw starts."""
     still_tolerance: float = 0.001
@@ -74,7 +76,14 @@ class GraspConfig:
     """The squeeze has settled when the measured closure moved less than this in a step."""
     open_closure: float = 0.05
     """Measured closure below which the released jaw counts as open (then retreat)."""
+    touch_force: float = 0.15
+    """Finger force (N) the feeling command presses with: about twice the force that
+    first shows as contact (energy >= tau) on a medium fruit."""
     tau: float = TAU
+    feel: float = 0.5 * TAU
+    """Contact energy at which a finger starts to feel the fruit: from there the feeling
+    command presses on from itself (a small fruit seen at a low resolution may need more
+    than `touch_force` to reach tau), and collection's DART noise fades out."""
 
 
 @dataclass(frozen=True)
@@ -122,7 +131,11 @@ def hold_squeeze(
     else:
         mass = expected_mass(spec, width)
     force = safety_factor * mass * GRAVITY / (2.0 * spec.friction)
-    k = series_stiffness(spec.stiffness_n_per_mm, catalogue.sensor.gel_stiffness_n_per_mm)
+    k = series_stiffness(
+        spec.stiffness_n_per_mm,
+        catalogue.sensor.gel_stiffness_n_per_mm,
+        catalogue.gripper.servo_stiffness_n_per_mm,
+    )
     return force / (k * 1e3)
 
 
@@ -150,6 +163,9 @@ class TactileGrasp:
         self.max_opening = catalogue.gripper.max_opening
         # The jaw closes fast to a little outside the widest fruit it may meet, then feels.
         self.fast_closure = self._closure_for_width(self.max_opening * 0.75)
+        # Closure past the fingers that makes the compliant servo press with touch_force.
+        servo = catalogue.gripper.servo_stiffness_n_per_mm * 1e3
+        self.touch_press = 2.0 * self.base_config.touch_force / servo / self.max_opening
 
     def reset(self, obs: dict, info: dict, rng: np.random.Generator | None = None) -> None:
         """Start an episode; with `variability`, `rng` draws this episode's speed."""
@@ -181,25 +197,31 @@ class TactileGrasp:
         self.target = goal.copy() if dist <= step else self.target + delta * step / dist
         return dist <= step
 
+    def _energies(self, obs: dict) -> tuple[float, float]:
+        """Contact energy of each DenseTact (left, right)."""
+        return tuple(
+            tactile_energy(obs[f"tactile_{s}"], obs[f"tactile_{s}_ref"]) for s in ("left", "right")
+        )
+
     def _touching(self, obs: dict) -> tuple[bool, bool]:
         """Which DenseTact (left, right) shows contact: energy >= tau."""
-        return tuple(
-            tactile_energy(obs[f"tactile_{s}"], obs[f"tactile_{s}_ref"]) >= self.config.tau
-            for s in ("left", "right")
-        )
+        return tuple(e >= self.config.tau for e in self._energies(obs))
 
     def _close_phase(self, obs: dict, dt: float) -> None:
         """Feel for contact on both fingers, then squeeze just enough for the width felt.
 
-        The command leads the *measured* jaw by one period at the feeling speed, so a jaw
-        that was held back (a pause, a slow actuator) is closed on from where it is, not
-        from where an internal ramp thinks it should be.
+        The command leads the *measured* jaw by one period at the feeling speed plus the
+        servo deflection that presses with `touch_force`, so a jaw that was held back (a
+        pause, a slow actuator) is closed on from where it is; once a finger feels the
+        fruit the command also keeps advancing from itself, so a compliant jaw stopped by
+        the fruit presses until both sensors show contact.
 
         When only one finger touches, the wrist follows that finger outwards while the jaw
         keeps closing, as an operator re-centres on a fruit: the touching finger stays put
         instead of pushing the fruit against its cradle.
         """
-        left, right = self._touching(obs)
+        energies = self._energies(obs)
+        left, right = (e >= self.config.tau for e in energies)
         measured = float(obs["pose"][9])
         if left and right:
             width = (1.0 - measured) * self.max_opening
@@ -212,7 +234,10 @@ class TactileGrasp:
             self.phase = Phase.SQUEEZE  # closed on nothing: a miss
         else:
             lead = self.config.close_speed * dt / self.max_opening
-            self.closure = min(1.0, max(self.fast_closure, measured + lead))
+            command = measured + lead + self.touch_press
+            if max(energies) >= self.config.feel:
+                command = max(command, self.closure + lead)
+            self.closure = min(1.0, max(self.fast_closure, command))
             if left != right:
                 tool_y = obs_rotation(obs)[:, 1]  # the left finger sits on the tool's +y side
                 shift = 0.5 * self.config.close_speed * dt * (1.0 if left else -1.0)

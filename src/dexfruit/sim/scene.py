@@ -54,9 +54,9 @@ class SceneHandles:
     pedestal_body: int
 
 
-def series_stiffness(fruit_n_per_mm: float, gel_n_per_mm: float) -> float:
-    """Fruit and gel dome deform in series under one fingertip (N/mm)."""
-    return fruit_n_per_mm * gel_n_per_mm / (fruit_n_per_mm + gel_n_per_mm)
+def series_stiffness(*stiffnesses_n_per_mm: float) -> float:
+    """Springs that deform in series under one fingertip (fruit, gel dome, jaw servo), N/mm."""
+    return 1.0 / sum(1.0 / k for k in stiffnesses_n_per_mm)
 
 
 def pair_solref(stiffness_n_per_mm: float, fruit_mass: float) -> tuple[float, float]:
@@ -114,7 +114,9 @@ def build_scene(
     mj = _scene_spec()
     gripper = catalogue.gripper
     jaw = mj.actuator("jaw")
-    kp = gripper.servo_stiffness_n_per_mm * 1e3
+    # One actuator drives both coupled fingers, so a squeeze splits its force between
+    # them: twice the per-finger stiffness gives each finger the catalogue's.
+    kp = 2.0 * gripper.servo_stiffness_n_per_mm * 1e3
     jaw.gainprm[0] = kp
     jaw.biasprm[1] = -kp
     jaw.forcerange = [-gripper.max_force_n, gripper.max_force_n]
