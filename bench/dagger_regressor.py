@@ -37,7 +37,8 @@ from dexfruit.data.sampler import train_val_split
 from dexfruit.policy.config import PolicyConfig
 from dexfruit.policy.dataset import chunk_steps
 from dexfruit.sim.controllers import GraspConfig, Phase, TactileGrasp, expert
-from dexfruit.sim.env import GOAL_CENTER, GOAL_HALF_SIZE, PickPlaceEnv
+from dexfruit.sim.env import PickPlaceEnv
+from dexfruit.sim.scene import GOAL_CENTER, GOAL_HALF_SIZE
 
 SIZES = ("small", "medium", "large")
 CLOSING_NEAR = 0.012

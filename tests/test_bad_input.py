@@ -463,12 +463,12 @@ ROWS = {
     ),
     "view-out-is-no-video": Row(
         "dexfruit data view {store} --out {out}.txt",
-        "must name a .mp4 or .gif",
+        "must end in one of .gif, .mp4",
         "{out}.txt",
         ("{out}.txt",),
     ),
     "view-out-is-a-folder": Row(
-        "dexfruit data view {store} --out {emptydir}", "must name a .mp4 or .gif", "{emptydir}"
+        "dexfruit data view {store} --out {emptydir}", "must end in one of", "{emptydir}"
     ),
     "view-actions-plot-is-no-image": Row(
         "dexfruit data view {store} --out {out}.gif --actions-plot {out}.txt",

@@ -641,6 +641,7 @@ def test_warm_start_copies_the_donor_weights_and_refuses_another_network(
         atol=1e-5,
     )
     assert PolicyConfig.load(last / "config.json").extra["init_from"] == str(donor.resolve())
+    assert "init_from" not in still.extra  # the caller's config is left as it was
     more = tiny_config(variant="touch", epochs=2, lr=0.0, warmup_steps=0)
     train(more, store_path, tmp_path / "b", resume=True, progress=False)  # keeps the provenance
     assert PolicyConfig.load(tmp_path / "b" / "config.json").extra["init_from"] == str(

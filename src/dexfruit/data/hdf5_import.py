@@ -21,6 +21,7 @@ from tqdm import tqdm
 from dexfruit.data.store import EpisodeStore, StoreConfig
 from dexfruit.images import resize_square
 from dexfruit.rotations import matrix_to_rot6d, quat_to_matrix
+from dexfruit.tactile import TACTILE_KEYS
 
 IMAGE_SOURCES = {
     "wrist_rgb": "rs_wrist_rgb",
@@ -122,7 +123,7 @@ def convert_episode(
     pose = pose_to_pose10(pose7, gripper)
     # The action at a kept step is the next kept commanded pose; the last repeats itself.
     action = np.concatenate([pose[1:], pose[-1:]])
-    references = {key: images[key][0] for key in ("tactile_left", "tactile_right")}
+    references = {key: images[key][0] for key in TACTILE_KEYS}
     info = {
         "success": True,  # recordings are the kept (successful) demonstrations
         "source_file": path.name,

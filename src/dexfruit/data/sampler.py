@@ -21,9 +21,10 @@ import torch
 import zarr
 from torch.utils.data import Dataset
 
-from dexfruit.data.store import IMAGE_KEYS, TACTILE_KEYS, EpisodeStore
+from dexfruit.data.store import IMAGE_KEYS, EpisodeStore
+from dexfruit.tactile import TACTILE_KEYS, reference_key
 
-DEFAULT_KEYS = ("wrist_rgb", "tactile_left", "tactile_right", "pose", "action")
+DEFAULT_KEYS = ("wrist_rgb", *TACTILE_KEYS, "pose", "action")
 
 
 def train_val_split(
@@ -228,7 +229,7 @@ class SequenceSampler:
 
     def references(self, episode: int) -> dict[str, np.ndarray]:
         """The episode's tactile reference frames, as ``<key>_ref``."""
-        return {f"{key}_ref": refs[episode] for key, refs in self._references.items()}
+        return {reference_key(key): refs[episode] for key, refs in self._references.items()}
 
     def sample_sequence(self, idx: int, keys: Sequence[str] | None = None) -> dict[str, np.ndarray]:
         """Window ``idx``: key -> (horizon or first-k, ...) plus ``<key>_ref`` frames.

@@ -37,15 +37,18 @@ from zarr.storage import LocalStore
 
 from dexfruit import __version__
 from dexfruit.files import replace_folder
+from dexfruit.privileged import FRUIT_STATE_KEY
 from dexfruit.rotations import POSE_DIM
-from dexfruit.tactile import tactile_energy
+from dexfruit.tactile import TACTILE_KEYS, reference_key, tactile_energy
 
 logger = logging.getLogger(__name__)
 
 FORMAT = "dexfruit-episodes"
 FORMAT_VERSION = 1
-IMAGE_KEYS = ("wrist_rgb", "tactile_left", "tactile_right")
-TACTILE_KEYS = ("tactile_left", "tactile_right")
+IMAGE_KEYS = ("wrist_rgb", *TACTILE_KEYS)
+OBSERVATION_KEYS = (*IMAGE_KEYS, "pose", FRUIT_STATE_KEY)
+"""Per-step observation keys an episode records (the fruit state only for the reference
+policy); the tactile reference frames are per episode."""
 STANDARD_KEYS = (*IMAGE_KEYS, "pose", "action", "contact_energy")
 COMPUTED_KEYS = ("contact_energy",)
 """Per-step keys the store derives itself, so they mean the same in every store."""
@@ -120,8 +123,7 @@ class StoreConfig:
         tactile = KeySpec("uint8", (self.tactile_size, self.tactile_size, 3))
         schema = {
             "wrist_rgb": wrist,
-            "tactile_left": tactile,
-            "tactile_right": tactile,
+            **dict.fromkeys(TACTILE_KEYS, tactile),
             "pose": KeySpec("float32", (POSE_DIM,)),
             "action": KeySpec("float32", (POSE_DIM,)),
             "contact_energy": KeySpec("float32", (len(TACTILE_KEYS),)),
@@ -138,7 +140,7 @@ class StoreConfig:
         schema = {k: KeySpec.from_json(v) for k, v in attrs["keys"].items()}
         return cls(
             image_size=schema["wrist_rgb"].shape[0],
-            tactile_size=schema["tactile_left"].shape[0],
+            tactile_size=schema[TACTILE_KEYS[0]].shape[0],
             control_hz=float(attrs["control_hz"]),
             source=attrs["source"],
             fruit=attrs["fruit"],
@@ -267,14 +269,21 @@ def _check_layout(root: zarr.Group, path: Path) -> tuple[dict[str, KeySpec], np.
         if length < ends.size:
             raise StoreError(f"{path}: meta/{name} has {length} rows for {ends.size} episodes")
     for key in TACTILE_KEYS:
-        ref_shape = tuple(root[f"meta/{key}_ref"].shape[1:])
+        ref_shape = tuple(root[f"meta/{reference_key(key)}"].shape[1:])
         if key in schema and ref_shape != schema[key].shape:
-            raise StoreError(f"{path}: meta/{key}_ref frames are {ref_shape}, data/{key} differ")
+            raise StoreError(
+                f"{path}: meta/{reference_key(key)} frames are {ref_shape}, data/{key} differ"
+            )
     return schema, ends, torn
 
 
 def _episode_array_names() -> tuple[str, ...]:
-    return (*(f"{k}_ref" for k in TACTILE_KEYS), "episode_seed", "episode_success", "episode_info")
+    return (
+        *(reference_key(k) for k in TACTILE_KEYS),
+        "episode_seed",
+        "episode_success",
+        "episode_info",
+    )
 
 
 class EpisodeStore:
@@ -346,7 +355,7 @@ class EpisodeStore:
         for key in TACTILE_KEYS:
             shape = schema[key].shape
             root.create_array(
-                f"meta/{key}_ref",
+                f"meta/{reference_key(key)}",
                 shape=(0, *shape),
                 chunks=(1, *shape),
                 dtype="uint8",
@@ -457,11 +466,13 @@ class EpisodeStore:
     def references(self, i: int) -> dict[str, np.ndarray]:
         """Tactile reference frames (H, W, 3) of episode ``i``, by tactile key."""
         i = self._index(i)
-        return {key: self._root[f"meta/{key}_ref"][i] for key in TACTILE_KEYS}
+        return {key: self._root[f"meta/{reference_key(key)}"][i] for key in TACTILE_KEYS}
 
     def all_references(self) -> dict[str, np.ndarray]:
         """(E, H, W, 3) reference frames of every committed episode, by tactile key."""
-        return {key: self._root[f"meta/{key}_ref"][: self.n_episodes] for key in TACTILE_KEYS}
+        return {
+            key: self._root[f"meta/{reference_key(key)}"][: self.n_episodes] for key in TACTILE_KEYS
+        }
 
     def episode_info(self, i: int) -> dict[str, Any]:
         """The JSON record stored with episode ``i`` (seed, success, fruit, source...)."""
@@ -513,7 +524,7 @@ class EpisodeStore:
             array.resize((start + length, *array.shape[1:]))
             array[start:] = values
         # 2. Per-episode rows go past the committed episode count.
-        rows: dict[str, Any] = {f"{k}_ref": refs[k] for k in TACTILE_KEYS}
+        rows: dict[str, Any] = {reference_key(k): refs[k] for k in TACTILE_KEYS}
         rows |= {"episode_seed": seed, "episode_success": success, "episode_info": record}
         for name, value in rows.items():
             array = self._root[f"meta/{name}"]

@@ -19,10 +19,10 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 
 from dexfruit.data.store import EpisodeStore  # noqa: E402
 from dexfruit.images import resize_square  # noqa: E402
-from dexfruit.tactile import TAU, difference_image  # noqa: E402
+from dexfruit.tactile import TACTILE_KEYS, TAU, reference_key, tactile_differences  # noqa: E402
+from dexfruit.video import check_video_path, write_video  # noqa: E402
 
 ACTION_LABELS = ("x", "y", "z", "r00", "r01", "r02", "r10", "r11", "r12", "gripper")
-VIDEO_SUFFIXES = (".mp4", ".gif")
 
 
 def _figure_pixels(fig) -> np.ndarray:
@@ -59,14 +59,11 @@ def _strip(energy: np.ndarray, gripper: np.ndarray, width: int, hz: float):
 def episode_frames(store: EpisodeStore, index: int, tile: int = 128) -> list[np.ndarray]:
     """One RGB frame per step of episode `index`."""
     ep = store.get_episode(index)
-    refs = store.references(index)
-    diffs = [
-        np.repeat(difference_image(ep[k], np.broadcast_to(refs[k], ep[k].shape))[..., None], 3, -1)
-        for k in ("tactile_left", "tactile_right")
-    ]
+    refs = {reference_key(k): ref for k, ref in store.references(index).items()}
+    diffs = [np.repeat(d[..., None], 3, -1) for d in tactile_differences(ep | refs)]
     tiles = [
         resize_square(images, tile)
-        for images in (ep["wrist_rgb"], ep["tactile_left"], ep["tactile_right"], *diffs)
+        for images in (ep["wrist_rgb"], *(ep[k] for k in TACTILE_KEYS), *diffs)
     ]
     top = np.concatenate(tiles, axis=2)
     strip, columns = _strip(
@@ -90,11 +87,7 @@ def write_episode_video(store_path: str | Path, index: int, out: str | Path) -> 
 
     The name is checked before any frame is rendered, so a typo costs no waiting.
     """
-    import imageio.v3 as iio
-
-    out = Path(out)
-    if out.suffix.lower() not in VIDEO_SUFFIXES or out.is_dir():
-        raise ValueError(f"--out {out} must name a {' or '.join(VIDEO_SUFFIXES)} file")
+    out = check_video_path(out)
     with EpisodeStore.open(store_path) as store:
         if store.n_episodes == 0:
             raise ValueError(f"{store_path} holds no episodes to view")
@@ -104,15 +97,7 @@ def write_episode_video(store_path: str | Path, index: int, out: str | Path) -> 
             )
         frames = episode_frames(store, index)
         fps = float(store.attrs["control_hz"])
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.stem + ".partial" + out.suffix)
-    stack = np.stack(frames)
-    if out.suffix.lower() == ".gif":
-        iio.imwrite(tmp, stack, duration=1000.0 / fps, loop=0)
-    else:
-        iio.imwrite(tmp, stack, fps=fps, codec="libx264", macro_block_size=1)
-    tmp.replace(out)
-    return out
+    return write_video(out, frames, fps)
 
 
 def plot_actions(store_path: str | Path, out: str | Path, max_episodes: int = 50) -> Path:

@@ -11,7 +11,6 @@ as the paper's protocol does (25-50 trials per fruit).
 
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -24,7 +23,8 @@ from dexfruit.sim.controllers import CONTROLLERS
 from dexfruit.sim.env import PickPlaceEnv
 from dexfruit.sim.probe import stiffness_pct
 from dexfruit.sim.world import WorldConfig
-from dexfruit.tactile import difference_image
+from dexfruit.tactile import TACTILE_KEYS, tactile_differences
+from dexfruit.video import check_video_path, write_video
 
 
 @dataclass(frozen=True)
@@ -98,17 +98,14 @@ def failure_kind(success: bool, dropped: bool, lifted: bool, held: bool) -> str 
 
 def video_frame(obs: dict) -> np.ndarray:
     """Wrist view, both tactile images and their difference images, side by side."""
-    size = obs["tactile_left"].shape[0]
+    size = obs[TACTILE_KEYS[0]].shape[0]
     wrist = obs["wrist_rgb"]
     if wrist.shape[0] != size:
         from PIL import Image
 
         wrist = np.asarray(Image.fromarray(wrist).resize((size, size)))
-    diffs = [
-        np.repeat(difference_image(obs[f"tactile_{s}"], obs[f"tactile_{s}_ref"])[..., None], 3, -1)
-        for s in ("left", "right")
-    ]
-    top = np.concatenate([wrist, obs["tactile_left"], obs["tactile_right"]], axis=1)
+    diffs = [np.repeat(d[..., None], 3, -1) for d in tactile_differences(obs)]
+    top = np.concatenate([wrist, *(obs[k] for k in TACTILE_KEYS)], axis=1)
     bottom = np.concatenate([np.zeros_like(wrist), *diffs], axis=1)
     return np.concatenate([top, bottom], axis=0)
 
@@ -223,37 +220,3 @@ def run_rollouts(
         "steps_per_second": steps / step_time if step_time > 0 else 0.0,
         "episodes": episodes,
     }
-
-
-VIDEO_SUFFIXES = (".gif", ".mp4")
-
-
-def check_video_path(path: str | Path) -> Path:
-    """Refuse a video path that could not be written, before any episode runs (a bad
-    path found after the last episode would lose every metric)."""
-    path = Path(path)
-    if path.suffix.lower() not in VIDEO_SUFFIXES:
-        raise ValueError(f"video {path}: the name must end in one of {', '.join(VIDEO_SUFFIXES)}")
-    if path.is_dir():
-        raise ValueError(f"video {path} is a directory; name a file in it, e.g. {path / 'run.mp4'}")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise ValueError(f"video {path}: cannot create its folder ({err})") from err
-    if not os.access(path.parent, os.W_OK):
-        raise ValueError(f"video {path}: its folder {path.parent} is not writable")
-    return path
-
-
-def write_video(path: str | Path, frames: list[np.ndarray], fps: float) -> None:
-    """Write frames as GIF or MP4 (chosen by the suffix), via a temporary file."""
-    import imageio.v3 as iio
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".partial" + path.suffix)
-    if path.suffix.lower() == ".gif":
-        iio.imwrite(tmp, np.stack(frames), duration=1000.0 / fps, loop=0)
-    else:
-        iio.imwrite(tmp, np.stack(frames), fps=fps, codec="libx264", macro_block_size=1)
-    tmp.replace(path)

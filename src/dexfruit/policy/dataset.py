@@ -14,11 +14,10 @@ from tqdm import tqdm
 
 from dexfruit.data import EpisodeStore
 from dexfruit.data.sampler import SequenceSampler, train_val_split, window_steps
+from dexfruit.data.store import OBSERVATION_KEYS
 from dexfruit.policy.config import PolicyConfig
 from dexfruit.policy.preprocess import needed_keys, preprocess_frames, tool_relative_state
 from dexfruit.privileged import FRUIT_STATE_KEY
-
-PER_STEP_KEYS = ("wrist_rgb", "tactile_left", "tactile_right", "pose", FRUIT_STATE_KEY)
 
 
 class PolicyDataset(Dataset):
@@ -44,7 +43,7 @@ class PolicyDataset(Dataset):
         train, val = train_val_split(store.n_episodes, config.val_ratio, config.seed)
         self.config = config
         self.episode_mask = train if split == "train" else val
-        self.frame_keys = [k for k in needed_keys(config) if k in PER_STEP_KEYS]
+        self.frame_keys = [k for k in needed_keys(config) if k in OBSERVATION_KEYS]
         self.sampler = SequenceSampler(
             store,
             (*self.frame_keys, "action"),
@@ -104,7 +103,7 @@ class PolicyDataset(Dataset):
             window = self.sampler.sample_sequence(idx, keys=("action",))
         else:
             window = self.sampler.sample_sequence(idx)
-            frames = {k: v[:n_obs] if k in PER_STEP_KEYS else v for k, v in window.items()}
+            frames = {k: v[:n_obs] if k in OBSERVATION_KEYS else v for k, v in window.items()}
             item = preprocess_frames(frames, self.config)
         item["action"] = torch.from_numpy(window["action"])
         return item
@@ -155,7 +154,7 @@ def data_fingerprint(store_path: str | Path, config: PolicyConfig) -> dict[str, 
     checked against another store or an env's observations with the same layout.
     """
     store = EpisodeStore.open(store_path, mode="r")
-    keys = [k for k in needed_keys(config) if k in PER_STEP_KEYS] + ["action"]
+    keys = [k for k in needed_keys(config) if k in OBSERVATION_KEYS] + ["action"]
     schema = {k: store.schema[k].to_json() for k in keys}
     digest = hashlib.sha256(json.dumps(schema, sort_keys=True).encode()).hexdigest()[:16]
     return {

@@ -21,10 +21,15 @@ import torch
 from dexfruit.images import resize_square
 from dexfruit.policy.config import PolicyConfig
 from dexfruit.privileged import FRUIT_STATE_KEY
-from dexfruit.tactile import contact_energy, difference_image
+from dexfruit.tactile import (
+    REFERENCE_KEYS,
+    TACTILE_KEYS,
+    contact_energy,
+    difference_image,
+    reference_key,
+)
 
-TACTILE_KEYS = ("tactile_left", "tactile_right")
-OBS_KEYS = ("wrist_rgb", *TACTILE_KEYS, "tactile_left_ref", "tactile_right_ref", "pose")
+OBS_KEYS = ("wrist_rgb", *TACTILE_KEYS, *REFERENCE_KEYS, "pose")
 
 
 def _to_unit_range(images: np.ndarray) -> torch.Tensor:
@@ -47,7 +52,7 @@ def needed_keys(config: PolicyConfig) -> tuple[str, ...]:
     if config.uses_wrist:
         keys.append("wrist_rgb")
     if config.uses_tactile or config.gated or config.uses_state:
-        keys += [*TACTILE_KEYS, "tactile_left_ref", "tactile_right_ref"]
+        keys += [*TACTILE_KEYS, *REFERENCE_KEYS]
     return tuple(keys)
 
 
@@ -77,11 +82,11 @@ def preprocess_frames(frames: Mapping[str, np.ndarray], config: PolicyConfig) ->
         # subtract two workspace-wide coordinates to millimetres.
         state = tool_relative_state(np.asarray(frames[FRUIT_STATE_KEY]), pose)
         out["state"] = torch.from_numpy(state)
-    if "tactile_left" in needed_keys(config):
+    if TACTILE_KEYS[0] in needed_keys(config):
         diffs = []
         for j, key in enumerate(TACTILE_KEYS):
             frame = np.asarray(frames[key])
-            ref = np.broadcast_to(np.asarray(frames[f"{key}_ref"]), frame.shape)
+            ref = np.broadcast_to(np.asarray(frames[reference_key(key)]), frame.shape)
             diff = difference_image(frame, ref, config.tactile_gain)  # (T, H', W') uint8
             energy[:, j] = contact_energy(diff)
             if config.uses_tactile:
@@ -120,7 +125,7 @@ def stack_observations(
         raise KeyError(f"observation lacks keys {missing} (policy needs {list(keys)})")
     frames: dict[str, np.ndarray] = {}
     for key in keys:
-        if key.endswith("_ref"):
+        if key in REFERENCE_KEYS:
             frames[key] = np.asarray(history[-1][key])
         else:
             frames[key] = np.stack([np.asarray(obs[key]) for obs in history])

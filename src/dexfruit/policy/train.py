@@ -19,6 +19,7 @@ import os
 import shutil
 import time
 import warnings
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -228,6 +229,9 @@ def train(
     schedule, epoch; per-epoch RNG seeds make the continuation deterministic) and may
     only change `RESUMABLE_CHANGES` (e.g. more epochs).
     """
+    # A copy: what the run adds (a donor's path, a resumed run's extras) stays out of the
+    # caller's config.
+    config = replace(config)
     out = Path(out_dir)
     ckpt_dir = out / "checkpoints"
     if out.exists() and not out.is_dir():

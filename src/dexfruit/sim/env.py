@@ -28,11 +28,9 @@ from dexfruit.privileged import FRUIT_STATE_DIM, FRUIT_STATE_KEY
 from dexfruit.rotations import POSE_DIM, rot6d_to_matrix
 from dexfruit.sim.catalogue import FRUIT_KINDS
 from dexfruit.sim.probe import ProbeResult, measure_stiffness
+from dexfruit.sim.scene import GOAL_CENTER, GOAL_HALF_SIZE
 from dexfruit.sim.world import WORKSPACE_HIGH, WORKSPACE_LOW, FruitWorld, WorldConfig
-from dexfruit.tactile import tactile_energy
-
-GOAL_CENTER = np.array([0.2, 0.0])
-GOAL_HALF_SIZE = 0.05
+from dexfruit.tactile import REFERENCE_KEYS, TACTILE_KEYS, tactile_energies
 
 
 class PickPlaceEnv(gym.Env):
@@ -75,10 +73,7 @@ class PickPlaceEnv(gym.Env):
             spaces
             | {
                 "wrist_rgb": image(img),
-                "tactile_left": image(tac),
-                "tactile_right": image(tac),
-                "tactile_left_ref": image(tac),
-                "tactile_right_ref": image(tac),
+                **{key: image(tac) for key in (*TACTILE_KEYS, *REFERENCE_KEYS)},
                 "pose": gym.spaces.Box(
                     np.r_[-np.ones(9), 0.0], np.ones(POSE_DIM), (POSE_DIM,), np.float64
                 ),
@@ -131,14 +126,11 @@ class PickPlaceEnv(gym.Env):
 
     # --------------------------------------------------------- observations --
     def _observation(self) -> dict[str, np.ndarray]:
-        left, right = self.world.tactile_frames()
-        ref_left, ref_right = self.world.references
+        frames = self.world.tactile_frames()
         obs = {
             "wrist_rgb": self.world.render("wrist").copy(),
-            "tactile_left": left,
-            "tactile_right": right,
-            "tactile_left_ref": ref_left.copy(),
-            "tactile_right_ref": ref_right.copy(),
+            **dict(zip(TACTILE_KEYS, frames, strict=True)),
+            **{k: ref.copy() for k, ref in zip(REFERENCE_KEYS, self.world.references, strict=True)},
             "pose": self.world.pose(),
         }
         if self.privileged_state:
@@ -163,12 +155,7 @@ class PickPlaceEnv(gym.Env):
             "held": held,
             "contact_force": np.array([r.force for r in readings]),
             "max_contact_force": w.max_forces.copy(),
-            "tactile_energy": np.array(
-                [
-                    tactile_energy(obs["tactile_left"], obs["tactile_left_ref"]),
-                    tactile_energy(obs["tactile_right"], obs["tactile_right_ref"]),
-                ]
-            ),
+            "tactile_energy": np.array(tactile_energies(obs)),
             "bruise_fraction": w.bruised_fraction(),
             "fruit_position": position,
             "grasp_point": w.grasp_point(),

@@ -7,6 +7,7 @@ and the two dome-fruit contact pairs whose compliance comes from the catalogue.
 
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from importlib import resources
 
@@ -17,6 +18,17 @@ from dexfruit.sim.catalogue import Catalogue, FruitInstance, FruitSpec
 from dexfruit.sim.fruit_geometry import FruitGeometry
 
 SIDES = ("left", "right")
+SCENE_XML = resources.files("dexfruit.sim").joinpath("assets/scene.xml")
+
+
+def _goal_region() -> tuple[np.ndarray, float]:
+    """Centre (x, y) and half side of the goal square, read from the scene file, its one home."""
+    geom = ET.fromstring(SCENE_XML.read_text()).find(".//geom[@name='goal_square']")
+    centre = np.array(geom.get("pos").split(), dtype=np.float64)[:2]
+    return centre, float(geom.get("size").split()[0])
+
+
+GOAL_CENTER, GOAL_HALF_SIZE = _goal_region()
 #: Where the fruit is dropped from at reset: above the pedestal's cradle, which
 #: tops out at z = 0.035 m.
 CRADLE_TOP = 0.035
@@ -70,7 +82,7 @@ def pair_solref(stiffness_n_per_mm: float, fruit_mass: float) -> tuple[float, fl
 
 
 def _scene_spec() -> mujoco.MjSpec:
-    xml = resources.files("dexfruit.sim").joinpath("assets/scene.xml").read_text()
+    xml = SCENE_XML.read_text()
     return mujoco.MjSpec.from_string(xml)
 
 

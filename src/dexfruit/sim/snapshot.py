@@ -13,7 +13,7 @@ from PIL import Image
 
 from dexfruit.sim.controllers import Phase, TactileGrasp
 from dexfruit.sim.env import PickPlaceEnv
-from dexfruit.tactile import difference_image
+from dexfruit.tactile import TACTILE_KEYS, tactile_differences
 
 
 def _labelled_row(images: list[np.ndarray], size: int) -> np.ndarray:
@@ -45,13 +45,8 @@ def write_snapshots(out: Path, fruit: str = "strawberry", size: str = "medium", 
     }
     rows = []
     for frame in (before, obs):
-        diffs = [
-            np.repeat(
-                difference_image(frame[f"tactile_{s}"], frame[f"tactile_{s}_ref"])[..., None], 3, -1
-            )
-            for s in ("left", "right")
-        ]
-        rows.append(_labelled_row([frame["tactile_left"], frame["tactile_right"], *diffs], 224))
+        diffs = [np.repeat(d[..., None], 3, -1) for d in tactile_differences(frame)]
+        rows.append(_labelled_row([*(frame[k] for k in TACTILE_KEYS), *diffs], 224))
     gap = np.full((4, rows[0].shape[1], 3), 255, np.uint8)
     paths["tactile.png"] = np.concatenate([rows[0], gap, rows[1]], axis=0)
     env.close()

@@ -33,6 +33,8 @@ from dexfruit.sim.fruit_geometry import (
 )
 from dexfruit.sim.probe import widest_z
 from dexfruit.sim.scene import (
+    GOAL_CENTER,
+    GOAL_HALF_SIZE,
     SIDES,
     build_scene,
     pair_solref,
@@ -351,7 +353,7 @@ class FruitWorld:
         pos, _ = self._fruit_frame()
         if pos[2] < -0.05:
             return True
-        on_goal = abs(pos[0] - 0.2) <= 0.05 and abs(pos[1]) <= 0.05
+        on_goal = bool(np.all(np.abs(pos[:2] - GOAL_CENTER) <= GOAL_HALF_SIZE))
         for i in range(d.ncon):
             c = d.contact[i]
             if h.fruit_geom in (c.geom1, c.geom2) and h.table_geom in (c.geom1, c.geom2):
