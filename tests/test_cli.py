@@ -136,7 +136,11 @@ def test_a_bug_says_it_is_one(capsys, monkeypatch) -> None:
     ("command", "config", "renamed"),
     [
         ("rollout", "dexfruit.evaluation.rollout:RolloutConfig", {}),
-        ("collect", "dexfruit.sim.collect:CollectConfig", {"gripper_pauses": "gripper_pause_rate"}),
+        (
+            "collect",
+            "dexfruit.sim.collect:CollectConfig",
+            {"gripper_pauses": "gripper_pause_rate", "early_close": "early_close_rate"},
+        ),
         # scan's --size is the fruit's size class; its image side is ScanConfig.size
         ("scan", "dexfruit.sim.scan:ScanConfig", {"size": "", "image_size": "size"}),
     ],

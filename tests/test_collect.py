@@ -8,6 +8,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -188,6 +189,25 @@ def test_dart_jaw_perturbation_is_recorded_and_kept_off_contact(tmp_path):
     lead = ep["action"][feeling, 9] - ep["pose"][feeling, 9]
     assert len(lead) > 3
     assert np.allclose(lead, step + grasp.touch_press, atol=1e-3)
+
+
+def test_early_close_closes_the_executed_jaw_above_the_fruit_and_labels_it_open(tmp_path):
+    out = tmp_path / "early.zarr"
+    common = ["--episodes", "1", "--seed", "5", "--out", str(out), "--no-progress"]
+    assert main(["collect", *ARGS, *common, "--early-close", "1"]) == 0
+    with EpisodeStore.open(out) as store:
+        assert store.attrs["collect"]["early_close_rate"] == 1.0
+        record = store.episode_info(0)
+        ep = store.get_episode(0)
+    level = record["early_close"]
+    contact = 1.0 - record["fruit"]["width"] / load_catalogue().gripper.max_opening
+    assert 0.3 * contact <= level <= 0.9 * contact
+    # Before the expert's own close the jaw was measured part-closed, yet the label said open.
+    before_close = int(np.argmax(ep["action"][:, 9] > 0.0))
+    jaw = ep["pose"][:before_close, 9]
+    assert np.all(ep["action"][:before_close, 9] == 0.0)
+    assert (jaw > 0.5 * level).sum() >= 2
+    assert jaw.max() == pytest.approx(level, abs=0.02)
 
 
 def test_the_expert_draws_its_speed_per_episode_within_the_spread():

@@ -251,6 +251,7 @@ def _collect(args: argparse.Namespace) -> int:
         action_noise=args.action_noise,
         gripper_noise=args.gripper_noise,
         gripper_pause_rate=args.gripper_pauses,
+        early_close_rate=args.early_close,
         **({} if args.speed_spread is None else {"speed_spread": args.speed_spread}),
         start_spread=args.start_spread,
         tactile_config=args.tactile_config,
@@ -575,6 +576,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="chance per step (e.g. 0.1) that the executed jaw stalls for 1-4 steps while "
         "nothing touches, so demos show a jaw left short of the fruit and the expert "
         "closing on from there (default: %(default)s)",
+    )
+    p.add_argument(
+        "--early-close",
+        type=float,
+        default=0.0,
+        metavar="SHARE",
+        help="share of episodes (e.g. 0.3) whose executed jaw closes part-way during the "
+        "descent while the recorded action stays open, so demos show how to recover from "
+        "closing too soon above the fruit (default: %(default)s)",
     )
     _add_world_options(p)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")

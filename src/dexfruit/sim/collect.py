@@ -30,13 +30,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from dexfruit.data.store import EpisodeStore, KeySpec, StoreConfig, store_info
+from dexfruit.data.store import OBSERVATION_KEYS, EpisodeStore, KeySpec, StoreConfig, store_info
 from dexfruit.privileged import FRUIT_STATE_DIM, FRUIT_STATE_KEY
-from dexfruit.sim.controllers import SPEED_SPREAD, expert, obs_rotation
+from dexfruit.sim.controllers import SPEED_SPREAD, Phase, expert, obs_rotation
 from dexfruit.sim.env import PickPlaceEnv
+from dexfruit.tactile import TACTILE_KEYS, reference_key
 
-OBSERVED_KEYS = ("wrist_rgb", "tactile_left", "tactile_right", "pose", FRUIT_STATE_KEY)
-"""Observation keys recorded at every step (the fruit state only for the reference policy)."""
 EXTRA_KEYS = {
     FRUIT_STATE_KEY: KeySpec("float32", (FRUIT_STATE_DIM,)),
     "contact_force": KeySpec("float32", (2,)),
@@ -77,6 +76,11 @@ class CollectConfig:
     gripper_pause_rate: float = 0.0
     """Chance per step, while no sensor feels contact, that the executed jaw command
     stalls for 1-4 steps (a jaw left short of the fruit). 0 = never."""
+    early_close_rate: float = 0.0
+    """Share of episodes whose executed jaw closes early, during the descent, to a random
+    30-90 % of the closure at which it would touch that fruit, while the recorded action
+    keeps the expert's open jaw: demos then show a policy that closed too soon above the
+    fruit to open and go on down (cloned policies stall there; docs/policy.md). 0 = never."""
     speed_spread: float = SPEED_SPREAD
     """Half-width (m/s) of the per-episode spread of the expert's wrist speed around its
     default (0 = one speed). The window cannot show it, yet a policy cloned from demos
@@ -90,8 +94,9 @@ class CollectConfig:
         for name in ("action_noise", "gripper_noise"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if not 0.0 <= self.gripper_pause_rate <= 1.0:
-            raise ValueError(f"gripper_pause_rate must be in [0, 1], got {self.gripper_pause_rate}")
+        for name in ("gripper_pause_rate", "early_close_rate"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
 
 
 class SmoothNoise:
@@ -122,12 +127,24 @@ class JawPerturbation:
     nothing, and a jump at first contact would slam the jaw.
     """
 
-    def __init__(self, std: float, pause_rate: float, time_constant: float, dt: float, rng) -> None:
+    def __init__(
+        self,
+        std: float,
+        pause_rate: float,
+        time_constant: float,
+        dt: float,
+        rng,
+        early_close_share: float = 0.0,
+    ) -> None:
         self.noise = SmoothNoise(std, time_constant, dt, rng)
         self.pause_rate, self.rng = pause_rate, rng
+        # Closure held during the descent, as a share of the fruit's contact closure.
+        self.early_close_share = early_close_share
         self.paused_for, self.executed = 0, 0.0
 
-    def step(self, command: float, touching: bool) -> float:
+    def step(self, command: float, touching: bool, floor: float = 0.0) -> float:
+        """The executed closure for the expert's `command`, at least `floor` (an early
+        close)."""
         offset = float(self.noise.step(touching)[0])
         if touching:
             self.paused_for = 0
@@ -137,7 +154,7 @@ class JawPerturbation:
             self.paused_for -= 1
         else:
             self.executed = float(np.clip(command + offset, 0.0, 1.0))
-        return self.executed
+        return max(self.executed, floor)
 
 
 JAW_CLOSING = 0.1
@@ -159,11 +176,13 @@ def _record_episode(
     obs, info = env.reset(seed=seed, options={"size": size})
     controller.reset(obs, info, rng)
     across_noise, along_noise = wrist_noise
-    references = {k: obs[f"{k}_ref"] for k in ("tactile_left", "tactile_right")}
-    steps: dict[str, list] = {k: [] for k in ("action", *OBSERVED_KEYS, *EXTRA_KEYS)}
+    references = {k: obs[reference_key(k)] for k in TACTILE_KEYS}
+    contact_closure = 1.0 - info["fruit"]["width"] / env.world.catalogue.gripper.max_opening
+    early_close = jaw.early_close_share * contact_closure
+    steps: dict[str, list] = {k: [] for k in ("action", *OBSERVATION_KEYS, *EXTRA_KEYS)}
     while True:
         action = controller.act(obs, 1.0 / env.config.control_hz)
-        for key in OBSERVED_KEYS:
+        for key in OBSERVATION_KEYS:
             steps[key].append(obs[key])
         steps["action"].append(action)
         executed = action.copy()
@@ -172,7 +191,8 @@ def _record_episode(
         axis = obs_rotation(obs)[:, 1]
         across, along = across_noise.step(touching), along_noise.step(touching or closing)
         executed[:3] += across - across.dot(axis) * axis + along.dot(axis) * axis
-        executed[9] = jaw.step(float(action[9]), touching)
+        descending = controller.phase is Phase.DESCEND
+        executed[9] = jaw.step(float(action[9]), touching, early_close if descending else 0.0)
         obs, _, terminated, truncated, info = env.step(executed)
         steps["contact_force"].append(info["contact_force"])
         steps["bruise_fraction"].append(info["bruise_fraction"])
@@ -192,6 +212,7 @@ def _record_episode(
         "action_noise": across_noise.std,
         "gripper_noise": jaw.noise.std,
         "gripper_pause_rate": jaw.pause_rate,
+        "early_close": early_close,
     }
     return episode, references, record
 
@@ -270,12 +291,15 @@ def collect(config: CollectConfig, out: str | Path, progress: bool = True) -> di
             )
             for stream in (11, 17)  # across the jaw axis, along it
         )
+        early_rng = np.random.default_rng([seed, 19])
+        early = early_rng.random() < config.early_close_rate
         jaw = JawPerturbation(
             config.gripper_noise,
             config.gripper_pause_rate,
             config.noise_time_constant,
             1.0 / env.config.control_hz,
             np.random.default_rng([seed, 13]),
+            early_close_share=early_rng.uniform(0.3, 0.9) if early else 0.0,
         )
         episode, references, record = _record_episode(
             env, controller, seed, size, rng, wrist_noise, jaw

@@ -27,10 +27,9 @@ import numpy as np
 
 from dexfruit.rotations import matrix_to_rot6d, rot6d_to_matrix
 from dexfruit.sim.catalogue import Catalogue, FruitSpec
-from dexfruit.sim.env import GOAL_CENTER
-from dexfruit.sim.scene import series_stiffness
+from dexfruit.sim.scene import GOAL_CENTER, series_stiffness
 from dexfruit.sim.world import TOP_DOWN
-from dexfruit.tactile import TAU, tactile_energy
+from dexfruit.tactile import TAU, tactile_energies
 
 GRAVITY = 9.81
 
@@ -197,15 +196,9 @@ class TactileGrasp:
         self.target = goal.copy() if dist <= step else self.target + delta * step / dist
         return dist <= step
 
-    def _energies(self, obs: dict) -> tuple[float, float]:
-        """Contact energy of each DenseTact (left, right)."""
-        return tuple(
-            tactile_energy(obs[f"tactile_{s}"], obs[f"tactile_{s}_ref"]) for s in ("left", "right")
-        )
-
     def _touching(self, obs: dict) -> tuple[bool, bool]:
         """Which DenseTact (left, right) shows contact: energy >= tau."""
-        return tuple(e >= self.config.tau for e in self._energies(obs))
+        return tuple(e >= self.config.tau for e in tactile_energies(obs))
 
     def _close_phase(self, obs: dict, dt: float) -> None:
         """Feel for contact on both fingers, then squeeze just enough for the width felt.
@@ -220,7 +213,7 @@ class TactileGrasp:
         keeps closing, as an operator re-centres on a fruit: the touching finger stays put
         instead of pushing the fruit against its cradle.
         """
-        energies = self._energies(obs)
+        energies = tactile_energies(obs)
         left, right = (e >= self.config.tau for e in energies)
         measured = float(obs["pose"][9])
         if left and right:
