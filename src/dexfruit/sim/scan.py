@@ -22,7 +22,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import mujoco
@@ -38,6 +38,7 @@ from dexfruit.sim.fruit_geometry import paint_damage
 from dexfruit.sim.scene import add_fruit_assets
 from dexfruit.sim.world import TOP_DOWN, FruitWorld
 from dexfruit.tactile import TAU
+from dexfruit.video import write_video
 
 
 @dataclass(frozen=True)
@@ -69,10 +70,16 @@ MAX_SIZE = 4096
 """Smallest image side (px) on which a fruit still covers more than a few pixels."""
 
 
+DAMAGING_SERVO_N_PER_MM = 8.0
+"""Jaw servo stiffness of the rigid gripper that damages scanned fruit: 6 mm past contact is
+then ~3 N per finger on a strawberry."""
+
+
 def damaging_grasps(env: PickPlaceEnv, n: int, extra_mm: float = 6.0) -> None:
     """Squeeze the env's current fruit `n` times, `extra_mm` per finger past contact.
 
-    The over-squeeze a careless gripper gives; each grasp finds a new random yaw.
+    The over-squeeze a careless rigid gripper gives (`scan_fruit` scans with a stiff jaw
+    servo, `DAMAGING_SERVO_N_PER_MM`); each grasp finds a new random yaw.
     """
     rot = matrix_to_rot6d(TOP_DOWN)
     opening = env.world.catalogue.gripper.max_opening
@@ -178,8 +185,6 @@ def bruise_mask(
 
 def render_scan(world: FruitWorld, out: Path, config: ScanConfig, progress: bool = True) -> dict:
     """Render the turntable capture of the world's current fruit into `out`."""
-    import imageio.v3 as iio
-
     (out / "images").mkdir(parents=True, exist_ok=True)
     (out / "masks").mkdir(exist_ok=True)
     model = _scan_model(world, config)
@@ -228,7 +233,7 @@ def render_scan(world: FruitWorld, out: Path, config: ScanConfig, progress: bool
         )
     for renderer in (color, depth_r, seg_r):
         renderer.close()
-    iio.imwrite(out / "video.mp4", np.stack(images), fps=30, codec="libx264", macro_block_size=1)
+    write_video(out / "video.mp4", images, fps=30)
     transforms = {
         "camera_model": "OPENCV",
         "fl_x": focal,
@@ -287,6 +292,13 @@ def scan_fruit(
         raise ValueError(f"{out} is not empty; scan into a new folder")
     config = config or ScanConfig()
     env = PickPlaceEnv(fruit=fruit, size=size, image_size=32, tactile_size=48)
+    # Damaged with a rigid gripper, as before the jaw became compliant: a compliant jaw
+    # cannot press hard enough to leave the few-percent bruises FruitSplat is measured on.
+    catalogue = env.world.catalogue
+    env.world.catalogue = replace(
+        catalogue,
+        gripper=replace(catalogue.gripper, servo_stiffness_n_per_mm=DAMAGING_SERVO_N_PER_MM),
+    )
     env.reset(seed=seed)
     damaging_grasps(env, grasps)
     staging = out.with_name(f".{out.name}.scanning-{os.getpid()}")
