@@ -36,7 +36,7 @@ from dexfruit.policy.model import log_energy
 from dexfruit.policy.preprocess import tool_relative_state
 from dexfruit.privileged import FRUIT_STATE_KEY
 from dexfruit.rotations import matrix_to_rot6d
-from dexfruit.tactile import tactile_energy
+from dexfruit.tactile import tactile_energies
 
 TARGET_DIMS = [0, 1, 2, 9]
 """Wrist xyz and jaw closure: the rotation is constant in these demos."""
@@ -88,9 +88,7 @@ class RegressorPolicy:
 
     def features(self, obs: dict) -> np.ndarray:
         """One observation's features, as `windows` computes them for a store's steps."""
-        sides = ("left", "right")
-        energy = [tactile_energy(obs[f"tactile_{s}"], obs[f"tactile_{s}_ref"]) for s in sides]
-        energy = torch.tensor(energy, dtype=torch.float32)
+        energy = torch.tensor(tactile_energies(obs), dtype=torch.float32)
         pose = obs["pose"].astype(np.float32)[None]
         state = tool_relative_state(obs[FRUIT_STATE_KEY][None], pose)[0]
         return np.concatenate([pose[0, TARGET_DIMS], state, log_energy(energy, self.config.tau)])

@@ -7,7 +7,8 @@ series stiffness of fruit, gel dome and the compliant jaw servo. It adapts to ev
 fruit size because the contact decides where the squeeze starts and how much is
 needed. `FixedGrasp` is the same motion with the jaw closed to one width, the kind's
 average fruit width less the average squeeze: what a policy that overfits to the
-average size does (paper Section V-D). It misses or drops small fruit and over-squeezes large ones.
+average size does (paper Section V-D). It misses or drops small fruit and squeezes large
+ones harder.
 
 Both read the observation (pose and tactile images) and, for where to reach,
 the fruit's grasp point from `info` (the operator's eyes); neither sees forces.

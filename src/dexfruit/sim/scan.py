@@ -32,6 +32,7 @@ from scipy.spatial import cKDTree
 from tqdm import tqdm
 
 from dexfruit.rotations import matrix_to_rot6d
+from dexfruit.sim.catalogue import load_catalogue
 from dexfruit.sim.damage import BRUISED_AT, DamageState
 from dexfruit.sim.env import PickPlaceEnv
 from dexfruit.sim.fruit_geometry import paint_damage
@@ -291,13 +292,16 @@ def scan_fruit(
     if out.exists() and any(out.iterdir()):
         raise ValueError(f"{out} is not empty; scan into a new folder")
     config = config or ScanConfig()
-    env = PickPlaceEnv(fruit=fruit, size=size, image_size=32, tactile_size=48)
     # Damaged with a rigid gripper, as before the jaw became compliant: a compliant jaw
     # cannot press hard enough to leave the few-percent bruises FruitSplat is measured on.
-    catalogue = env.world.catalogue
-    env.world.catalogue = replace(
-        catalogue,
-        gripper=replace(catalogue.gripper, servo_stiffness_n_per_mm=DAMAGING_SERVO_N_PER_MM),
+    catalogue = load_catalogue()
+    rigid = replace(catalogue.gripper, servo_stiffness_n_per_mm=DAMAGING_SERVO_N_PER_MM)
+    env = PickPlaceEnv(
+        fruit=fruit,
+        size=size,
+        image_size=32,
+        tactile_size=48,
+        catalogue=replace(catalogue, gripper=rigid),
     )
     env.reset(seed=seed)
     damaging_grasps(env, grasps)

@@ -16,8 +16,8 @@ import numpy as np
 
 from dexfruit.sim.catalogue import Catalogue, FruitInstance, FruitSpec
 from dexfruit.sim.fruit_geometry import FruitGeometry
+from dexfruit.tactile import SENSORS
 
-SIDES = ("left", "right")
 SCENE_XML = resources.files("dexfruit.sim").joinpath("assets/scene.xml")
 
 
@@ -153,7 +153,7 @@ def build_scene(
         solref=[0.01, 1.2],
     )
     k_series = series_stiffness(spec.stiffness_n_per_mm, catalogue.sensor.gel_stiffness_n_per_mm)
-    for side in SIDES:
+    for side in SENSORS:
         pair = mj.add_pair(name=f"{side}_fruit", geomname1=f"{side}_dome", geomname2="fruit")
         pair.condim = 4
         pair.friction = [spec.friction, spec.friction, 0.002, 0.0001, 0.0001]
@@ -182,9 +182,9 @@ def build_scene(
         jaw_actuator=model.actuator("jaw").id,
         jaw_qpos=int(model.joint("left_slide").qposadr[0]),
         tcp_site=model.site("tcp").id,
-        sensor_sites=tuple(model.site(f"{s}_sensor").id for s in SIDES),
-        dome_geoms=tuple(geom(f"{s}_dome") for s in SIDES),
-        pairs=tuple(model.pair(f"{s}_fruit").id for s in SIDES),
+        sensor_sites=tuple(model.site(f"{s}_sensor").id for s in SENSORS),
+        dome_geoms=tuple(geom(f"{s}_dome") for s in SENSORS),
+        pairs=tuple(model.pair(f"{s}_fruit").id for s in SENSORS),
         static_geoms=static,
         table_geom=geom("table"),
         pedestal_body=model.body("pedestal").id,

@@ -35,11 +35,11 @@ from dexfruit.sim.probe import widest_z
 from dexfruit.sim.scene import (
     GOAL_CENTER,
     GOAL_HALF_SIZE,
-    SIDES,
     build_scene,
     pair_solref,
     series_stiffness,
 )
+from dexfruit.tactile import SENSORS
 
 #: Jaw joint travel per finger (m): 0 = open (84 mm between the domes), 0.042 = closed.
 JAW_TRAVEL = 0.042
@@ -135,7 +135,7 @@ class FruitWorld:
         self._install(spec, instance, generate_fruit(spec, instance))
         self.damage = dmg.DamageState.fresh(len(self.geometry.patch_areas))
         self.sensors = tuple(
-            DenseTactSensor(self.tactile, rng=int(rng.integers(2**31))) for _ in SIDES
+            DenseTactSensor(self.tactile, rng=int(rng.integers(2**31))) for _ in SENSORS
         )
         return instance
 

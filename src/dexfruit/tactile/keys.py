@@ -27,10 +27,12 @@ REFERENCE_KEYS = tuple(reference_key(key) for key in TACTILE_KEYS)
 def tactile_differences(frames: Mapping[str, np.ndarray]) -> tuple[np.ndarray, ...]:
     """Difference image of each sensor (left, right); a reference broadcasts over a stack of
     frames, so one episode's frames take its single reference."""
-    return tuple(
-        difference_image(frame, np.broadcast_to(frames[reference_key(key)], frame.shape))
-        for key, frame in ((key, frames[key]) for key in TACTILE_KEYS)
-    )
+    differences = []
+    for key in TACTILE_KEYS:
+        frame = frames[key]
+        reference = np.broadcast_to(frames[reference_key(key)], frame.shape)
+        differences.append(difference_image(frame, reference))
+    return tuple(differences)
 
 
 def tactile_energies(frames: Mapping[str, np.ndarray]) -> tuple[float, ...]:
