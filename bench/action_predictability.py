@@ -44,9 +44,21 @@ NEAR = 0.03
 """Within this distance (m) of the grasp point the wrist is "near" the fruit."""
 
 
-def windows(store: EpisodeStore, mask: np.ndarray, config: PolicyConfig, relative: bool = False):
+def relative_columns(relative_dims: tuple[int, ...]) -> list[int]:
+    """Columns of the (wrist xyz, jaw) targets for pose dimensions given as in
+    `PolicyConfig.relative_dims`."""
+    unknown = set(relative_dims) - set(TARGET_DIMS)
+    if unknown:
+        raise ValueError(f"relative dims must be among {TARGET_DIMS}, got {sorted(unknown)}")
+    return [TARGET_DIMS.index(d) for d in relative_dims]
+
+
+def windows(
+    store: EpisodeStore, mask: np.ndarray, config: PolicyConfig, relative: tuple[int, ...] = ()
+):
     """Features (two steps) and chunk targets (horizon, 4) of every step of the episodes;
-    with ``relative`` the targets are offsets from the latest measured wrist and jaw."""
+    the targets of the pose dimensions in ``relative`` are offsets from the latest measured
+    pose, as `PolicyConfig.relative_dims` makes them for a policy."""
     n = store.n_frames
     pose, action = store.array("pose")[:n], store.array("action")[:n]
     state, energy = store.array(FRUIT_STATE_KEY)[:n], store.array("contact_energy")[:n]
@@ -59,8 +71,9 @@ def windows(store: EpisodeStore, mask: np.ndarray, config: PolicyConfig, relativ
         chunk = chunk_steps(len(p), config)
         features.append(step[chunk[:, : config.n_obs_steps]].reshape(len(p), -1))
         target = action[s][chunk][..., TARGET_DIMS]
-        if relative:
-            target = target - p[chunk[:, config.n_obs_steps - 1]][:, None, TARGET_DIMS]
+        columns = relative_columns(relative)
+        latest = p[chunk[:, config.n_obs_steps - 1]][:, None, TARGET_DIMS]
+        target[..., columns] -= latest[..., columns]
         targets.append(target)
     return torch.from_numpy(np.concatenate(features)), torch.from_numpy(np.concatenate(targets))
 
@@ -69,12 +82,13 @@ class RegressorPolicy:
     """The regressor as a controller: the latest two observations -> ``execute`` actions."""
 
     def __init__(
-        self, net, scales, config: PolicyConfig, execute: int, relative: bool = False
+        self, net, scales, config: PolicyConfig, execute: int, relative: tuple[int, ...] = ()
     ) -> None:
         from dexfruit.sim.world import TOP_DOWN
 
         self.net, self.scales, self.config, self.execute = net, scales, config, execute
         self.relative = relative
+        self.relative_columns = relative_columns(relative)
         self.rot6d = matrix_to_rot6d(TOP_DOWN)
 
     def reset(self, obs: dict, info: dict, rng=None) -> None:
@@ -98,8 +112,8 @@ class RegressorPolicy:
         if not self.queue:
             x = torch.from_numpy(np.concatenate([self.features(o) for o in self.history]))
             chunk = self.predict(x[None])[0].numpy()
-            if self.relative:
-                chunk = chunk + obs["pose"][TARGET_DIMS]
+            columns = self.relative_columns
+            chunk[:, columns] += obs["pose"][TARGET_DIMS][columns]
             start = self.config.n_obs_steps - 1
             self.queue = [
                 np.concatenate([c[:3], self.rot6d, [np.clip(c[3], 0.0, 1.0)]])
@@ -130,7 +144,7 @@ def fit_regressor(
     seed: int,
     steps: int,
     execute: int,
-    relative: bool = False,
+    relative: tuple[int, ...] = (),
 ) -> RegressorPolicy:
     """An MLP (two hidden layers of 512) fitted with MSE on standardised chunks (AdamW 1e-3,
     batches of 256), as a controller that executes ``execute`` chunk steps."""
@@ -155,7 +169,9 @@ def fit_regressor(
     return RegressorPolicy(net, (x_mean, x_std, y_mean, y_std), config, execute, relative)
 
 
-def measure(path: str, steps: int, seed: int, rollouts: int, execute: int, relative: bool) -> None:
+def measure(
+    path: str, steps: int, seed: int, rollouts: int, execute: int, relative: tuple[int, ...]
+) -> None:
     config = PolicyConfig()  # the window and horizon every policy uses
     store = EpisodeStore.open(path, mode="r")
     train, val = train_val_split(store.n_episodes, config.val_ratio, config.seed)
@@ -205,14 +221,17 @@ def main() -> None:
     parser.add_argument("--rollouts", type=int, default=0, help="closed-loop fruit per size")
     parser.add_argument("--execute", type=int, default=8, help="chunk steps run per prediction")
     parser.add_argument(
-        "--relative",
-        action="store_true",
-        help="predict the chunk as offsets from the latest measured wrist and jaw",
+        "--relative-dims",
+        type=int,
+        nargs="*",
+        default=(),
+        help="pose dimensions (of 0 1 2 9: wrist xyz, jaw) predicted as offsets from the "
+        "latest measured pose, as a policy's --relative-dims",
     )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     for path in args.stores:
-        measure(path, args.steps, args.seed, args.rollouts, args.execute, args.relative)
+        measure(path, args.steps, args.seed, args.rollouts, args.execute, tuple(args.relative_dims))
 
 
 if __name__ == "__main__":

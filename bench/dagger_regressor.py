@@ -7,7 +7,7 @@ episodes on seeds 5000+ (no evaluation seed) and labels every step it visits wit
 expert would command there (`PhaseLabeller`); the regressor is refitted on demos plus every
 label so far and evaluated again.
 
-    python bench/dagger_regressor.py data/sb-plain.zarr --seed 1 --rounds 3 [--relative]
+    python bench/dagger_regressor.py data/sb-plain.zarr --seed 1 --rounds 3 [--relative-dims 9]
 
 The labeller is the demonstrator itself, re-reading its phase from the world at every step
 (where the fruit is, whether both sensors feel it, where the wrist is) instead of following
@@ -165,10 +165,9 @@ def labelled_rollouts(
         chunk = chunk_steps(len(step), config)
         features.append(step[chunk[:, : config.n_obs_steps]].reshape(len(step), -1))
         target = label[chunk]
-        if policy.relative:
-            target = (
-                target - np.asarray(poses, np.float32)[chunk[:, config.n_obs_steps - 1]][:, None]
-            )
+        columns = policy.relative_columns
+        latest = np.asarray(poses, np.float32)[chunk[:, config.n_obs_steps - 1]][:, None]
+        target[..., columns] -= latest[..., columns]
         targets.append(target)
     env.close()
     x, y = (torch.from_numpy(np.concatenate(a)) for a in (features, targets))
@@ -191,19 +190,23 @@ def main() -> None:
     )
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument(
-        "--relative", action="store_true", help="chunks as offsets from the measured wrist and jaw"
+        "--relative-dims",
+        type=int,
+        nargs="*",
+        default=(),
+        help="pose dimensions (of 0 1 2 9) predicted as offsets from the latest measured pose",
     )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     config = PolicyConfig()
     store = EpisodeStore.open(args.store, mode="r")
     train, _ = train_val_split(store.n_episodes, config.val_ratio, config.seed)
-    demo_x, demo_y = windows(store, train, config, args.relative)
+    demo_x, demo_y = windows(store, train, config, tuple(args.relative_dims))
     x, y = demo_x, demo_y
     for round_ in range(args.rounds + 1):
         started = time.perf_counter()
         policy = fit_regressor(
-            x, y, config, args.seed, args.steps, config.n_action_steps, args.relative
+            x, y, config, args.seed, args.steps, config.n_action_steps, tuple(args.relative_dims)
         )
         print(
             f"\n## round {round_}: {len(x)} windows ({len(demo_x)} from demos), "
