@@ -28,8 +28,8 @@ bench: setup
 	$(VENV)/bin/python bench/env_speed.py
 	$(VENV)/bin/python bench/tactile_synthesis.py
 	$(VENV)/bin/python bench/data_loading.py
-	$(VENV)/bin/python bench/grasp_table.py
-	$(VENV)/bin/python bench/grasp_table.py --controllers expert --episodes 20 --regrasps 0
+	$(VENV)/bin/python bench/grasp_table.py --out outputs/bench/grasp-table
+	$(VENV)/bin/python bench/grasp_table.py --out outputs/bench/expert --controllers expert --fresh 20 --trials 0
 
 ## On a machine with a CUDA GPU: the GPU-only tests (skipped elsewhere) and the policy
 ## inference bench on the GPU. It fails when torch sees no GPU, so a skip is not a pass.

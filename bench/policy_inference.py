@@ -19,16 +19,15 @@ comparison is then addmm against addmm).
 from __future__ import annotations
 
 import argparse
-import platform
 import statistics
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from dexfruit.machine import cpu_name
 from dexfruit.policy import Policy
 from dexfruit.policy import model as unet_module
 from dexfruit.policy.config import PolicyConfig, cpu_config, paper_config
@@ -84,13 +83,6 @@ def time_ms(
 def best_ms(fn: Callable[[], object], repeats: int, device: torch.device) -> float:
     fn()
     return min(call_ms(fn, device) for _ in range(repeats))
-
-
-def cpu_name() -> str:
-    cpuinfo = Path("/proc/cpuinfo")
-    lines = cpuinfo.read_text().splitlines() if cpuinfo.exists() else []
-    names = [line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")]
-    return names[0] if names else platform.processor() or platform.machine()
 
 
 def machine_rates(device: torch.device) -> tuple[float, float]:

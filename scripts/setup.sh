@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # Set up DexFruit on a fresh Debian/Ubuntu machine: the system libraries MuJoCo's
-# offscreen renderer needs (EGL + Mesa, OSMesa as a fallback), then a virtual
-# environment at .venv with the package and its pinned dependencies.
+# offscreen renderer needs (EGL + Mesa, OSMesa as a fallback) and Chromium (the test suite
+# opens `dexfruit report` pages in it, headless), then a virtual environment at .venv with
+# the package and its pinned dependencies.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-packages=(libegl1 libgl1-mesa-dri libgles2 libosmesa6)
+packages=(libegl1 libgl1-mesa-dri libgles2 libosmesa6 chromium)
 missing=()
 for p in "${packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

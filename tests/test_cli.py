@@ -143,6 +143,13 @@ def test_a_bug_says_it_is_one(capsys, monkeypatch) -> None:
         ),
         # scan's --size is the fruit's size class; its image side is ScanConfig.size
         ("scan", "dexfruit.sim.scan:ScanConfig", {"size": "", "image_size": "size"}),
+        # evaluate's options set its protocol and the rollouts it runs; its first seed is
+        # the protocol's held-out seed (test_evaluate.py), not a rollout's
+        (
+            "evaluate",
+            "dexfruit.evaluation.protocol:EvaluateConfig dexfruit.evaluation.rollout:RolloutConfig",
+            {"seed": ""},
+        ),
     ],
 )
 def test_command_defaults_are_the_config_defaults(
@@ -154,9 +161,11 @@ def test_command_defaults_are_the_config_defaults(
     import dataclasses
     import importlib
 
-    module, name = config.split(":")
-    cls = getattr(importlib.import_module(module), name)
-    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+    defaults = {}
+    for path in config.split():
+        module, name = path.split(":")
+        cls = getattr(importlib.import_module(module), name)
+        defaults |= {f.name: f.default for f in dataclasses.fields(cls)}
     subparsers = next(
         a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)
     )

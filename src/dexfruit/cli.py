@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from dexfruit import __version__, use_passive_openmp_waiting
@@ -16,15 +17,32 @@ SIZES = ("small", "medium", "large")
 
 
 def _rollout(args: argparse.Namespace) -> int:
-    from dexfruit.evaluation.rollout import RolloutConfig, run_rollouts
+    from dexfruit.evaluation.rollout import run_rollouts
 
-    config = RolloutConfig(
-        controller=args.controller,
-        fruit=args.fruit,
+    config = replace(
+        _rollout_config(args),
         size=args.size,
         episodes=args.episodes,
-        seed=args.seed,
         same_fruit=args.same_fruit,
+    )
+    report = run_rollouts(config, video_path=args.video, progress=not args.no_progress)
+    if not args.episodes_detail:
+        report.pop("episodes")
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        _print_summary(report)
+    return 0
+
+
+def _rollout_config(args: argparse.Namespace):
+    """The method, fruit, first seed and world options shared by `rollout` and `evaluate`."""
+    from dexfruit.evaluation.rollout import RolloutConfig
+
+    return RolloutConfig(
+        controller=args.controller or RolloutConfig.controller,
+        fruit=args.fruit,
+        seed=args.seed,
         image_size=args.image_size,
         tactile_size=args.tactile_size,
         max_steps=args.max_steps,
@@ -35,13 +53,47 @@ def _rollout(args: argparse.Namespace) -> int:
         samples=args.samples,
         device=args.device,
     )
-    report = run_rollouts(config, video_path=args.video, progress=not args.no_progress)
-    if not args.episodes_detail:
-        report.pop("episodes")
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from dexfruit.evaluation.protocol import EvaluateConfig, evaluate, format_rate
+
+    config = EvaluateConfig(
+        rollout=_rollout_config(args),
+        sizes=tuple(args.sizes or ()),
+        fresh=args.fresh,
+        trials=args.trials,
+        stiffness=args.stiffness,
+    )
+    summary = evaluate(
+        config, args.out, jobs=args.jobs, clips=args.clips, progress=not args.no_progress
+    )
     if args.json:
-        print(json.dumps(report, indent=2))
-    else:
-        _print_summary(report)
+        print(json.dumps(summary, indent=2))
+        return 0
+    print(f"{summary['method']} on {summary['fruit']} ({args.out}):")
+    print("| size | fresh fruit placed | failures | regrasps: success, bruise %, stiffness % |")
+    for size, entry in summary["sizes"].items():
+        fresh = entry["fresh"]
+        failures = ", ".join(f"{n} {k}" for k, n in entry["failures"].items() if n) or "-"
+        regrasp = entry.get("regrasp")
+        damage = "-"
+        if regrasp:
+            stiffness = regrasp["stiffness_pct"]
+            damage = (
+                f"{regrasp['successes']}/{regrasp['attempts']}, {regrasp['bruise_pct']:.2f}, "
+                + ("-" if stiffness is None else f"{stiffness:.1f}")
+            )
+        print(f"| {size} | {format_rate(fresh)} | {failures} | {damage} |")
+    print(f"| all | {format_rate(summary)} | | |")
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from dexfruit.evaluation.report import build_report
+
+    result = build_report(args.evaluations, args.out)
+    print(f"report: {result['index']} (Table I also in table1.md and table1.csv)")
     return 0
 
 
@@ -312,6 +364,56 @@ def _data(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_method_options(p: argparse.ArgumentParser, one_required: bool = False) -> None:
+    """Which controller or trained policy runs, and how the policy runs (`RolloutConfig`);
+    with ``one_required`` the user must name one of the two."""
+    method = p.add_mutually_exclusive_group(required=True) if one_required else p
+    method.add_argument(
+        "--controller",
+        choices=("scripted", "scripted-fixed", "expert"),
+        default=None if one_required else "scripted",
+        help="scripted: close until tactile contact, squeeze just enough; "
+        "scripted-fixed: close to one average-fruit width; expert: the scripted grasp with "
+        "a person's variability, the demonstrator of `dexfruit collect` (the paper's "
+        "teleoperated reference) (default: %(default)s)",
+    )
+    method.add_argument(
+        "--checkpoint",
+        metavar="RUN_DIR",
+        help="run a trained policy (a `dexfruit train` run directory, a checkpoint or a "
+        "shipped model such as models/strawberry/dexfruit) instead of a scripted controller",
+    )
+    p.add_argument(
+        "--latency-steps",
+        type=int,
+        default=0,
+        help="with --checkpoint: drop this many actions at the start of each chunk "
+        "(the paper's execution-latency rule)",
+    )
+    p.add_argument(
+        "--samples",
+        type=int,
+        default=1,
+        metavar="K",
+        help="with --checkpoint: draw K action chunks per prediction and execute their "
+        "element-wise median (robust to single draws that stray; default: %(default)s)",
+    )
+    p.add_argument(
+        "--device",
+        default="cpu",
+        help="with --checkpoint: torch device for the policy, e.g. cuda or cuda:1 "
+        "(default: %(default)s)",
+    )
+
+
+def _add_episode_options(p: argparse.ArgumentParser) -> None:
+    """Image sizes, step limit and world options of every episode (`RolloutConfig`)."""
+    p.add_argument("--image-size", type=int, default=96, help="wrist image side (px)")
+    p.add_argument("--tactile-size", type=int, default=96, help="DenseTact image side (px)")
+    p.add_argument("--max-steps", type=int, default=200, help="step limit per episode (10 Hz)")
+    _add_world_options(p)
+
+
 def _add_world_options(p: argparse.ArgumentParser) -> None:
     """`--start-spread` and `--tactile-config` of `collect` and `rollout` (`WorldConfig`)."""
     p.add_argument(
@@ -347,41 +449,7 @@ def build_parser() -> argparse.ArgumentParser:
         "paper's metrics: success rate, drop rate, true bruised surface %% and %% stiffness "
         "kept (stiffness probe after vs before).",
     )
-    p.add_argument(
-        "--controller",
-        choices=("scripted", "scripted-fixed", "expert"),
-        default="scripted",
-        help="scripted: close until tactile contact, squeeze just enough; "
-        "scripted-fixed: close to one average-fruit width; expert: the scripted grasp with "
-        "a person's variability, the demonstrator of `dexfruit collect` (default: %(default)s)",
-    )
-    p.add_argument(
-        "--checkpoint",
-        metavar="RUN_DIR",
-        help="run a trained policy (a `dexfruit train` run directory or checkpoint) "
-        "instead of a scripted controller",
-    )
-    p.add_argument(
-        "--latency-steps",
-        type=int,
-        default=0,
-        help="with --checkpoint: drop this many actions at the start of each chunk "
-        "(the paper's execution-latency rule)",
-    )
-    p.add_argument(
-        "--samples",
-        type=int,
-        default=1,
-        metavar="K",
-        help="with --checkpoint: draw K action chunks per prediction and execute their "
-        "element-wise median (robust to single draws that stray; default: %(default)s)",
-    )
-    p.add_argument(
-        "--device",
-        default="cpu",
-        help="with --checkpoint: torch device for the policy, e.g. cuda or cuda:1 "
-        "(default: %(default)s)",
-    )
+    _add_method_options(p)
     p.add_argument("--fruit", choices=FRUITS, default="strawberry")
     p.add_argument(
         "--size",
@@ -398,16 +466,89 @@ def build_parser() -> argparse.ArgumentParser:
         "(the paper's protocol)",
     )
     p.add_argument("--video", metavar="PATH", help="write the first episodes as .gif or .mp4")
-    p.add_argument("--image-size", type=int, default=96, help="wrist image side (px)")
-    p.add_argument("--tactile-size", type=int, default=96, help="DenseTact image side (px)")
-    p.add_argument("--max-steps", type=int, default=200, help="step limit per episode (10 Hz)")
-    _add_world_options(p)
+    _add_episode_options(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(
         "--episodes-detail", action="store_true", help="include per-episode records in the output"
     )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=_rollout)
+
+    p = sub.add_parser(
+        "evaluate",
+        help="the paper's protocol for one method on one fruit: success, bruise %%, stiffness %%",
+        description="Evaluate one method (a trained policy or a scripted controller) on one "
+        "fruit kind with the paper's protocol (Section V). Per size class: --fresh "
+        "independent trials, each a fresh fruit from its own seed, for the success rate "
+        "(with a 95 %% confidence interval and how each failure happened); then --trials "
+        "grasps of one fruit instance so damage builds up, for the true bruised surface %% "
+        "and the %% stiffness kept after the last grasp. Records go to OUT/records.jsonl as "
+        "trials finish (re-running the same command resumes), the summary to "
+        "OUT/summary.json.",
+    )
+    _add_method_options(p, one_required=True)
+    p.add_argument("--fruit", choices=FRUITS, required=True)
+    p.add_argument(
+        "--sizes",
+        nargs="+",
+        choices=SIZES,
+        help="size classes to evaluate (default: all of the fruit's; tomatoes have small "
+        "and medium)",
+    )
+    p.add_argument(
+        "--fresh",
+        type=int,
+        default=24,
+        metavar="N",
+        help="independent fresh-fruit trials per size class, for the success rate "
+        "(default: %(default)s)",
+    )
+    p.add_argument(
+        "--trials",
+        type=int,
+        metavar="N",
+        help="grasps of the same fruit per size class, for bruise and stiffness (default: the "
+        "paper's 25 per strawberry, 50 per tomato, 20 per blackberry; 0 skips them)",
+    )
+    p.add_argument(
+        "--stiffness",
+        action=argparse.BooleanOptionalAction,
+        help="report %% stiffness kept (default: as the paper, not for blackberries)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=1000,
+        help="first trial seed; fresh trials use seed, seed+1, ..., the regrasp fruit "
+        "seed+FRESH (default: %(default)s: no shipped policy's demos used seeds 1000-1999)",
+    )
+    p.add_argument("--out", required=True, help="folder for config, records and summary")
+    p.add_argument("--jobs", type=int, default=1, help="trials run at a time in separate processes")
+    p.add_argument(
+        "--clips",
+        type=int,
+        default=1,
+        metavar="N",
+        help="episodes filmed per size class into OUT/clips/ (wrist and tactile views; "
+        "default: %(default)s)",
+    )
+    _add_episode_options(p)
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.set_defaults(func=_evaluate)
+
+    p = sub.add_parser(
+        "report",
+        help="Table I, the results chart and clips of `dexfruit evaluate` folders as a web page",
+        description="Turn `dexfruit evaluate` folders (one method on one fruit each) into a "
+        "report folder that works offline: index.html with Table I in the paper's layout "
+        "(the paper's own figures beside ours, the best in bold), success per size class "
+        "with 95 %% intervals, stiffness kept and bruise after the regrasps, clips of "
+        "trials and where every number came from; also table1.md and table1.csv.",
+    )
+    p.add_argument("evaluations", nargs="+", metavar="EVAL_DIR", help="`dexfruit evaluate` folders")
+    p.add_argument("--out", required=True, help="report folder (created; files replaced)")
+    p.set_defaults(func=_report)
 
     p = sub.add_parser(
         "demo",

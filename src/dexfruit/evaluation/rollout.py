@@ -165,9 +165,10 @@ def run_rollouts(
     for ep in bar:
         obs, info = env.reset(seed=config.seed + ep if ep == 0 or not config.same_fruit else None)
         before = env.initial_probe if config.same_fruit else env.probe()
-        # Each episode's own stream (the expert's manner, a policy's sampling noise), so
-        # trials are independent and an episode's outcome does not depend on the others.
-        controller.reset(obs, info, np.random.default_rng([config.seed, ep, 1]))
+        # Each episode's own stream (the expert's manner, a policy's sampling noise) from its
+        # own seed, so trials are independent and N episodes from seed K record what N
+        # one-episode runs from K, K+1, ... do (how `evaluate` shares trials out).
+        controller.reset(obs, info, np.random.default_rng([config.seed + ep, 1]))
         hold_forces = []
         while True:
             action = controller.act(obs, 1.0 / env.config.control_hz)

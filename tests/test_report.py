@@ -1,0 +1,96 @@
+"""`dexfruit report` on real (small) evaluations, opened in headless Chromium."""
+
+from __future__ import annotations
+
+import csv
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from dexfruit.cli import main
+from dexfruit.evaluation.report import COLUMNS, Evaluation, table1_markdown, table_rows
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+
+
+@pytest.fixture(scope="module")
+def evaluations(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    """The expert and the fixed-width grasp, 2 fresh medium strawberries and 1 regrasp."""
+    root = tmp_path_factory.mktemp("evals")
+    out = []
+    for controller in ("expert", "scripted-fixed"):
+        out.append(root / controller)
+        argv = ["evaluate", "--controller", controller, "--fruit", "strawberry"]
+        argv += ["--sizes", "medium", "--fresh", "2", "--trials", "1", "--seed", "40"]
+        argv += ["--image-size", "32", "--tactile-size", "32", "--no-progress"]
+        assert main([*argv, "--out", str(out[-1])]) == 0
+    return out
+
+
+def test_report_writes_table_one_figures_and_clips(evaluations: list[Path], tmp_path: Path):
+    report = tmp_path / "report"
+    assert main(["report", *map(str, evaluations), "--out", str(report)]) == 0
+    rows = list(csv.DictReader((report / "table1.csv").open()))
+    strawberry = [(f, m) for f, m in COLUMNS if f == "strawberry"]
+    assert [(r["method"], r["fruit"], r["metric"]) for r in rows] == [
+        (method, f, m) for method in ("expert", "scripted-fixed") for f, m in strawberry
+    ]
+    success = {r["method"]: r for r in rows if r["metric"] == "success"}
+    assert success["expert"]["value_pct"] == "100.0" and success["expert"]["attempts"] == "2"
+    assert float(success["expert"]["ci95_low_pct"]) < 100.0  # two trials prove little
+    table = (report / "table1.md").read_text()
+    assert "Expert (teleop reference)" in table and "Scripted fixed width" in table
+    for name in ("success_by_size.png", "damage.png", "clip-expert-strawberry-medium.gif"):
+        assert (report / name).stat().st_size > 1000
+
+
+def test_report_page_loads_offline_in_chromium(evaluations: list[Path], tmp_path: Path):
+    report = tmp_path / "report"
+    assert main(["report", *map(str, evaluations), "--out", str(report)]) == 0
+    assert Path(CHROMIUM).exists(), "Chromium is missing: `make setup` installs it"
+    flags = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--no-first-run",
+        f"--user-data-dir={tmp_path / 'profile'}",
+        "--virtual-time-budget=5000",
+        "--dump-dom",
+    ]
+    done = subprocess.run(
+        [CHROMIUM, *flags, (report / "index.html").as_uri()],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    body = re.search(r"</head><body([^>]*)>", done.stdout)
+    assert body, done.stderr[-2000:]
+    checks = dict(re.findall(r'data-([a-z-]+)="(\d+)"', body.group(1)))
+    assert checks == {"images": "4", "broken-images": "0", "errors": "0"}, checks
+    table = re.search(r'<table id="table1">(.*?)</table>', done.stdout, re.S).group(1)
+    assert table.count("<tr>") == 3 and table.count("<td>") == 2 * len(COLUMNS)
+    assert "[paper" not in table  # no paper row for these controllers
+
+
+def test_table_one_puts_the_papers_figures_beside_ours_and_bolds_the_best() -> None:
+    summary = {"fruit": "strawberry", "success_rate": 0.5, "success_ci95": [0.3, 0.7]}
+    summary |= {"successes": 12, "attempts": 24, "stiffness_pct": 97.0, "bruise_pct": 0.1}
+    ours = Evaluation(Path("ours"), "dexfruit", summary)
+    touch = summary | {"success_rate": 0.75, "successes": 18, "bruise_pct": 0.3}
+    evaluations = [ours, Evaluation(Path("touch"), "touch", touch)]
+    table = table1_markdown(evaluations, table_rows(evaluations)).splitlines()
+    assert table[2] == (
+        "| Ours (dexfruit switch) | 50 % (12/24) [paper 95 %] | **97 %** [paper 80 %] "
+        "| **0.10 %** [paper 0.00 %] | - | - | - |"
+    )
+    assert table[3] == (
+        "| Touch | **75 % (18/24)** [paper 91 %] | **97 %** [paper 78 %] "
+        "| 0.30 % [paper -1.75 %] | - | - | - |"
+    )
