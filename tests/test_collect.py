@@ -91,7 +91,8 @@ def test_a_killed_collector_keeps_finished_episodes_and_resumes(tmp_path):
             episodes = store_info(out)["episodes"]
         except Exception:  # not created yet
             continue
-    time.sleep(0.7)  # die somewhere inside the next episode
+    # The collector goes straight on to the next episode: the kill lands inside it (or in
+    # the commit of the one just seen, which the store survives as well).
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert episodes >= 2

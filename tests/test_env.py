@@ -119,8 +119,9 @@ def test_start_spread_moves_pedestal_and_fruit_within_the_start_square():
     spread = PickPlaceEnv(
         fruit="strawberry", size="medium", start_spread=0.03, image_size=32, tactile_size=32
     )
-    points = np.array([spread.reset(seed=s)[1]["grasp_point"] for s in range(8)])
-    heights = [spread.reset(seed=s)[1]["fruit_bottom"] for s in range(8)]
+    infos = [spread.reset(seed=s)[1] for s in range(8)]
+    points = np.array([info["grasp_point"] for info in infos])
+    heights = [info["fruit_bottom"] for info in infos]
     spread.close()
     assert (
         np.abs(points[:, :2]).max() <= 0.03 + 0.003 and np.ptp(points[:, :2], axis=0).min() > 0.02

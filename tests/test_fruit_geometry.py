@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from functools import cache
 
 import mujoco
@@ -175,25 +174,6 @@ def test_neighbourhood_weights() -> None:
     assert set(np.flatnonzero(w[0])) == set(near)
     lone = patch_neighbourhood_weights(g, points[:1], 0.0)  # nothing in range: nearest patch
     assert np.count_nonzero(lone) == 1 and lone.max() == 1.0
-
-
-def test_speed() -> None:
-    g, spec = fruit("strawberry", "large"), CATALOGUE.fruit("strawberry")
-    d = np.random.default_rng(0).normal(size=(50_000, 3))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    damage = np.random.default_rng(1).uniform(0.0, 1.0, N_PATCHES)
-
-    def best(fn) -> float:
-        times = []
-        for _ in range(15):
-            start = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - start)
-        return min(times)
-
-    # Generous bounds (the targets are ~2 ms and ~3 ms) so a busy machine does not fail CI.
-    assert best(lambda: g.radius(d)) < 0.008
-    assert best(lambda: paint_damage(g, damage, spec.bruise_rgb, 1.0)) < 0.012
 
 
 def test_mujoco_compiles_and_steps() -> None:

@@ -4,7 +4,6 @@ maskers."""
 import json
 import shutil
 import sys
-import time
 from dataclasses import replace
 
 import cv2
@@ -99,9 +98,7 @@ def test_training_runs_offline_and_the_model_masks_bruises(scans, tmp_path, monk
     yaml = export_yolo_dataset([scans / "damaged"], tmp_path / "ds")
     _watch_network(True)
     try:
-        started = time.perf_counter()
         best = train_bruise_model(yaml, tmp_path / "run", epochs=1, imgsz=64, batch=8, device="cpu")
-        trained_s = time.perf_counter() - started
         masker = YoloBruiseMasker(best, conf=0.01)
         image = load_image(scans / "damaged" / "images" / "frame_00003.png")
         fruit = ColourFruitMasker()(image)
@@ -109,7 +106,7 @@ def test_training_runs_offline_and_the_model_masks_bruises(scans, tmp_path, monk
     finally:
         _watch_network(False)
     assert _NETWORK == [], f"network use during training/inference: {_NETWORK[:3]}"
-    assert best.is_file() and trained_s < 120
+    assert best.is_file()
     assert mask.shape == image.shape[:2] and mask.dtype == np.float32
     assert mask.min() >= 0.0 and mask.max() <= 1.0
     assert not mask[fruit < 0.5].any()

@@ -211,23 +211,27 @@ def visual_hull_points(
     """
     step = max(1, len(views) // 16)  # 16 spread-out views carve as well as all of them
     views, viewmats = views[::step], viewmats[::step]
+    allowed_misses = len(views) - math.ceil(0.9 * len(views))
     kept, colours = [], []
     for _ in range(20):
         cand = rng.uniform(-0.6, 0.6, size=(20 * n, 3))
-        votes = np.zeros(len(cand), dtype=np.int64)
+        misses = np.zeros(len(cand), dtype=np.int64)
         colour_sum = np.zeros((len(cand), 3))
+        alive = np.arange(len(cand))  # candidates not yet outside too many masks
         for view, vm in zip(views, viewmats, strict=True):
-            uv, z = _project(cand, vm, view.camera.K)
+            uv, z = _project(cand[alive], vm, view.camera.K)
             h, w = view.fruit.shape
             px = np.floor(uv).astype(np.int64)
             in_frame = (z > 0) & (px[:, 0] >= 0) & (px[:, 0] < w) & (px[:, 1] >= 0)
             in_frame &= px[:, 1] < h
             x, y = np.clip(px[:, 0], 0, w - 1), np.clip(px[:, 1], 0, h - 1)
-            votes += in_frame & (view.fruit[y, x] > 0.5)
-            colour_sum += view.image[y, x] / 255.0
-        inside = votes >= math.ceil(0.9 * len(views))
-        kept.append(cand[inside])
-        colours.append(colour_sum[inside] / len(views))
+            misses[alive] += ~(in_frame & (view.fruit[y, x] > 0.5))
+            colour_sum[alive] += view.image[y, x] / 255.0
+            # Most of the cube is far from the fruit: drop a candidate as soon as it cannot
+            # reach the vote any more, instead of projecting it into every view.
+            alive = alive[misses[alive] <= allowed_misses]
+        kept.append(cand[alive])
+        colours.append(colour_sum[alive] / len(views))
         if sum(len(k) for k in kept) >= n:
             break
     points, colour = np.concatenate(kept)[:n], np.concatenate(colours)[:n]

@@ -66,9 +66,9 @@ class ScanConfig:
 MIN_FRAMES = 3
 """Fewest views from which a reconstruction can triangulate anything."""
 MIN_SIZE = 32
+"""Smallest image side (px) on which a fruit still covers more than a few pixels."""
 MAX_SIZE = 4096
 """Largest scan image side (px): MuJoCo's offscreen buffer cannot be made much larger."""
-"""Smallest image side (px) on which a fruit still covers more than a few pixels."""
 
 
 DAMAGING_SERVO_N_PER_MM = 8.0
