@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 
 FRUIT_KINDS = ("strawberry", "tomato", "blackberry")
+"""The kinds of the bundled catalogue: the paper's three fruits. A catalogue file may
+describe others; the world takes any kind its catalogue has."""
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,7 @@ import numpy as np
 
 from dexfruit.privileged import FRUIT_STATE_DIM, FRUIT_STATE_KEY
 from dexfruit.rotations import POSE_DIM, rot6d_to_matrix
-from dexfruit.sim.catalogue import FRUIT_KINDS, Catalogue
+from dexfruit.sim.catalogue import Catalogue
 from dexfruit.sim.probe import ProbeResult, measure_stiffness
 from dexfruit.sim.scene import GOAL_CENTER, GOAL_HALF_SIZE
 from dexfruit.sim.world import WORKSPACE_HIGH, WORKSPACE_LOW, FruitWorld, WorldConfig
@@ -52,11 +52,10 @@ class PickPlaceEnv(gym.Env):
         **config_overrides: Any,
     ):
         """`catalogue` replaces the one `config.catalogue_path` names (e.g. another jaw)."""
-        if fruit not in FRUIT_KINDS:
-            raise ValueError(f"unknown fruit {fruit!r}; choose one of {FRUIT_KINDS}")
         self.config = replace(config or WorldConfig(), **config_overrides)
         self.world = FruitWorld(self.config, catalogue)
-        self.world.catalogue.fruit(fruit).size_class(size)  # fail early on a bad size
+        # Any kind the catalogue describes (a user's file may add one); fail before a reset.
+        self.world.catalogue.fruit(fruit).size_class(size)
         self.fruit, self.size = fruit, size
         self.same_fruit = same_fruit
         self.randomize_start = randomize_start
