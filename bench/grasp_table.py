@@ -19,7 +19,7 @@ import argparse
 from pathlib import Path
 
 import dexfruit  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
-from dexfruit.evaluation.protocol import EvaluateConfig, evaluate, format_rate
+from dexfruit.evaluation.protocol import EvaluateConfig, evaluate, format_failures, format_rate
 from dexfruit.evaluation.rollout import RolloutConfig
 from dexfruit.sim.catalogue import load_catalogue
 
@@ -81,7 +81,7 @@ def main() -> None:
 def _row(entry: dict) -> str:
     fresh, regrasp = entry["fresh"], entry.get("regrasp")
     cells = [format_rate(fresh)]
-    cells.append(", ".join(f"{n} {k}" for k, n in entry["failures"].items() if n) or "-")
+    cells.append(format_failures(entry["failures"]))
     cells += [_number(entry["hold_force_n"], 2), _number(entry["bruise_pct_one_grasp"], 2)]
     if regrasp:
         cells += [format_rate(regrasp), _number(regrasp["bruise_pct"], 2)]

@@ -56,7 +56,13 @@ def _rollout_config(args: argparse.Namespace):
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from dexfruit.evaluation.protocol import EvaluateConfig, evaluate, format_rate
+    from dexfruit.evaluation.protocol import (
+        EvaluateConfig,
+        evaluate,
+        format_failures,
+        format_rate,
+        format_regrasp,
+    )
 
     config = EvaluateConfig(
         rollout=_rollout_config(args),
@@ -72,19 +78,10 @@ def _evaluate(args: argparse.Namespace) -> int:
         print(json.dumps(summary, indent=2))
         return 0
     print(f"{summary['method']} on {summary['fruit']} ({args.out}):")
-    print("| size | fresh fruit placed | failures | regrasps: success, bruise %, stiffness % |")
+    print("| size | fresh fruit placed | failures | grasps of one fruit |")
     for size, entry in summary["sizes"].items():
-        fresh = entry["fresh"]
-        failures = ", ".join(f"{n} {k}" for k, n in entry["failures"].items() if n) or "-"
-        regrasp = entry.get("regrasp")
-        damage = "-"
-        if regrasp:
-            stiffness = regrasp["stiffness_pct"]
-            damage = (
-                f"{regrasp['successes']}/{regrasp['attempts']}, {regrasp['bruise_pct']:.2f}, "
-                + ("-" if stiffness is None else f"{stiffness:.1f}")
-            )
-        print(f"| {size} | {format_rate(fresh)} | {failures} | {damage} |")
+        fresh, failures = format_rate(entry["fresh"]), format_failures(entry["failures"])
+        print(f"| {size} | {fresh} | {failures} | {format_regrasp(entry.get('regrasp'))} |")
     print(f"| all | {format_rate(summary)} | | |")
     return 0
 

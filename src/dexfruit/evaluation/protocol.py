@@ -159,11 +159,14 @@ class Records:
         if not path.exists():
             return
         data = path.read_bytes()
-        ends = [i + 1 for i, byte in enumerate(data) if byte == ord("\n")]
-        starts = [0, *ends]
-        for number, end in enumerate(ends, 1):
+        lines = data.splitlines(keepends=True)
+        if lines and not lines[-1].endswith(b"\n"):
+            lines.pop()  # a torn last line, cut off below
+        starts = [0]  # byte offset of each line, then of the end of the last whole one
+        for number, line in enumerate(lines, 1):
+            starts.append(starts[-1] + len(line))
             try:
-                self.lines.append(json.loads(data[starts[number - 1] : end]))
+                self.lines.append(json.loads(line))
             except json.JSONDecodeError as error:
                 raise ValueError(f"{path}:{number} is not a JSON record ({error})") from error
         episodes = {u.key: u.episodes for u in units}
@@ -304,6 +307,21 @@ def _rate(successes: int, n: int) -> dict:
     }
 
 
+def format_failures(counts: dict[str, int]) -> str:
+    """Failure counts of `summarize` as "18 knocked off, 3 dropped in transit"; "-" for none."""
+    return ", ".join(f"{n} {kind}" for kind, n in counts.items() if n) or "-"
+
+
+def format_regrasp(regrasp: dict | None) -> str:
+    """A size class's regrasp series as "6/20 (30%, CI ...); bruise 7.17 %; stiffness 97.9 %"."""
+    if not regrasp:
+        return "-"
+    stiffness = regrasp["stiffness_pct"]
+    return f"{format_rate(regrasp)}; bruise {regrasp['bruise_pct']:.2f} %; stiffness " + (
+        "-" if stiffness is None else f"{stiffness:.1f} %"
+    )
+
+
 def format_rate(rate: dict) -> str:
     """A rate of `summarize` as "21/24 (88%, CI 69%-96%)"; "-" without attempts."""
     if not rate["attempts"]:
@@ -395,19 +413,16 @@ def _commit() -> str | None:
     import subprocess
 
     root = Path(__file__).resolve().parents[3]
+
+    def git(*args: str) -> str:
+        done = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True)
+        if done.returncode:
+            raise OSError(done.stderr)
+        return done.stdout.strip()
+
     try:
-        head = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
+        head = git("rev-parse", "--short", "HEAD")
+        dirty = git("status", "--porcelain", "--untracked-files=no")
+    except OSError:
         return None
     return head + ("-dirty" if dirty else "")

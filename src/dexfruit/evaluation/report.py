@@ -18,7 +18,12 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-from dexfruit.evaluation.protocol import PAPER_TRIALS, format_rate
+from dexfruit.evaluation.protocol import (
+    PAPER_TRIALS,
+    format_failures,
+    format_rate,
+    format_regrasp,
+)
 from dexfruit.files import atomic_output
 
 PAPER_TABLE_I = {
@@ -294,15 +299,8 @@ def _page(evaluations: list[Evaluation], rows: list[dict], figures: list[str], c
     sizes = []
     for e in evaluations:
         for size, entry in e.summary["sizes"].items():
-            failures = ", ".join(f"{n} {k}" for k, n in entry["failures"].items() if n) or "-"
-            regrasp = entry.get("regrasp")
-            damage = "-"
-            if regrasp:
-                stiffness = regrasp["stiffness_pct"]
-                damage = (
-                    f"{format_rate(regrasp)}; bruise {regrasp['bruise_pct']:.2f} %; stiffness "
-                    + ("-" if stiffness is None else f"{stiffness:.1f} %")
-                )
+            failures = format_failures(entry["failures"])
+            damage = format_regrasp(entry.get("regrasp"))
             sizes.append(
                 f"<tr><td>{esc(e.label)}</td><td>{esc(e.fruit)}</td><td>{esc(size)}</td>"
                 f"<td>{esc(format_rate(entry['fresh']))}</td><td>{esc(failures)}</td>"
