@@ -19,7 +19,7 @@ from dexfruit.data import EpisodeStore, KeySpec, StoreConfig
 from dexfruit.data.sampler import window_steps
 from dexfruit.policy import checkpoint as checkpoint_module
 from dexfruit.policy.checkpoint import CheckpointError, load_model, save_checkpoint
-from dexfruit.policy.config import PolicyConfig, cpu_config, paper_config
+from dexfruit.policy.config import PREDICTION_TYPES, PolicyConfig, cpu_config, paper_config
 from dexfruit.policy.dataset import PolicyDataset
 from dexfruit.policy.inference import Policy
 from dexfruit.policy.model import MKL_PACKED_GEMM, DiffusionPolicy, conv1d
@@ -315,6 +315,25 @@ def test_every_variant_overfits_the_tiny_store(
         optimizer.step()
     assert set(metrics) == {"loss", "mse_position", "mse_rotation", "mse_gripper"}
     assert before / probe_loss() >= 10
+
+
+@pytest.mark.parametrize("kind", PREDICTION_TYPES)
+def test_training_target_and_sampler_read_the_network_alike(kind: str) -> None:
+    """A network that outputs its training target exactly recovers the clean chunk, both in
+    the loss's one-step estimate and in DDIM's own reading of the output (the loss once
+    regressed the noise whatever the prediction type, so "sample" sampled garbage)."""
+    model = DiffusionPolicy(tiny_config(variant="state", prediction_type=kind))
+    generator = torch.Generator().manual_seed(0)
+    actions = torch.rand(5, model.config.horizon, 10, generator=generator) * 2 - 1
+    noise = torch.randn(actions.shape, generator=generator)
+    steps = torch.tensor([0, 3, 10, 25, 49])
+    noisy = model.scheduler.add_noise(actions, noise, steps)
+    target = model._target(actions, noise, steps)
+    torch.testing.assert_close(model._x0(noisy, target, steps), actions, atol=1e-4, rtol=0)
+    sampler = model._inference_scheduler()
+    for i, t in enumerate(steps):
+        out = sampler.step(target[i : i + 1], t, noisy[i : i + 1])
+        torch.testing.assert_close(out.pred_original_sample, actions[i : i + 1], atol=1e-4, rtol=0)
 
 
 @pytest.mark.parametrize("gate", ["image", "learned"])

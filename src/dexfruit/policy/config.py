@@ -20,6 +20,8 @@ from dexfruit.tactile import GAIN, TAU
 
 Variant = Literal["vision", "touch", "vision_touch", "dexfruit", "state"]
 Gate = Literal["image", "features", "learned"]
+PredictionType = Literal["epsilon", "sample", "v_prediction"]
+PREDICTION_TYPES: tuple[str, ...] = ("epsilon", "sample", "v_prediction")
 VARIANTS: tuple[str, ...] = ("vision", "touch", "vision_touch", "dexfruit", "state")
 """The paper's four rows, then `state`: the low-dimensional reference on privileged
 simulator state (fruit grasp point and bottom, contact energies, pose), which runs only in
@@ -84,7 +86,9 @@ class PolicyConfig:
     beta_schedule: str = "squaredcos_cap_v2"
     clip_sample: bool = True
     set_alpha_to_one: bool = True
-    prediction_type: str = "epsilon"
+    prediction_type: PredictionType = "epsilon"
+    """What the U-Net outputs: the noise (Diffusion Policy, the paper), the clean chunk
+    ("sample") or the velocity ("v_prediction"); training and sampling both follow it."""
     input_perturbation: float = 0.1
     """Extra noise on the training noise target's input (Ning et al. 2023), as the paper."""
 
@@ -125,6 +129,10 @@ class PolicyConfig:
             raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
         if self.gate not in GATES:
             raise ValueError(f"gate must be one of {GATES}, got {self.gate!r}")
+        if self.prediction_type not in PREDICTION_TYPES:
+            raise ValueError(
+                f"prediction_type must be one of {PREDICTION_TYPES}, got {self.prediction_type!r}"
+            )
         if self.epochs < 1 or self.batch_size < 1:
             raise ValueError(
                 f"epochs and batch_size must be at least 1, got {self.epochs} and {self.batch_size}"
@@ -202,7 +210,8 @@ def paper_config(**overrides: Any) -> PolicyConfig:
 
 
 def cpu_config(**overrides: Any) -> PolicyConfig:
-    """A small model for a 2-core CPU: 64 px, narrow ResNet-10t encoders, 64-D features.
+    """A small model for a 2-core CPU: 64 px, narrow ResNet-10t encoders, 64-D features,
+    a U-Net that predicts the clean chunk (x0).
 
     ~0.2 s per batch of 32 on a 2-core Xeon with the frames cached, so an epoch of 160
     demonstrations takes ~75 s (docs/policy.md); train tens of epochs for quality.
@@ -217,6 +226,10 @@ def cpu_config(**overrides: Any) -> PolicyConfig:
         "pool_heads": 4,
         "down_dims": (64, 128, 256),
         "num_inference_steps": 8,
+        # x0, not the noise: at this training budget the noise-predicting head samples
+        # chunks ~25 mm off and picks 1/72 on privileged state, x0 ~7 mm and 64/72
+        # (docs/policy.md, "x0 prediction").
+        "prediction_type": "sample",
         "batch_size": 32,
         "warmup_steps": 100,
         "epochs": 4,
@@ -258,6 +271,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DIM",
         help="action dimensions predicted relative to the latest measured pose, e.g. 0 1 2 9 "
         "(wrist xyz and jaw); default: the profile's",
+    )
+    parser.add_argument(
+        "--prediction-type",
+        choices=PREDICTION_TYPES,
+        help="what the U-Net predicts: the noise (the paper), the clean chunk or the "
+        "velocity; default: the profile's",
     )
     parser.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/last")
     parser.add_argument(

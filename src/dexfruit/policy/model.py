@@ -469,7 +469,8 @@ class DiffusionPolicy(nn.Module):
     def compute_loss(
         self, batch: Mapping[str, torch.Tensor]
     ) -> tuple[torch.Tensor, dict[str, float]]:
-        """Epsilon MSE, plus action MSE per group (real units) of the one-step x0 estimate.
+        """MSE on the prediction target, plus action MSE per group (real units) of the
+        one-step x0 estimate.
 
         Encoders run batched (the fast path): the per-frame naive path is only the
         reference for inference equality, and made CPU training ~2x slower.
@@ -483,13 +484,35 @@ class DiffusionPolicy(nn.Module):
         perturbed = noise + self.config.input_perturbation * torch.randn_like(noise)
         noisy = self.scheduler.add_noise(actions, perturbed, steps)
         pred = self.unet(noisy, steps, cond)
-        loss = F.mse_loss(pred, noise)
+        loss = F.mse_loss(pred, self._target(actions, noise, steps))
         with torch.no_grad():
-            alpha = self.scheduler.alphas_cumprod.to(actions.device)[steps].view(-1, 1, 1)
-            x0 = ((noisy - (1 - alpha).sqrt() * pred) / alpha.sqrt()).clamp(-1, 1)
+            x0 = self._x0(noisy, pred, steps).clamp(-1, 1)
             x0 = self.to_absolute(self.action_normalizer.unnormalize(x0), batch["pose"])
             metrics = {"loss": loss.item(), **self.action_errors(x0, batch["action"])}
         return loss, metrics
+
+    def _target(
+        self, actions: torch.Tensor, noise: torch.Tensor, steps: torch.Tensor
+    ) -> torch.Tensor:
+        """What the U-Net regresses for ``config.prediction_type``: the noise, the clean
+        chunk, or the velocity sqrt(a) noise - sqrt(1 - a) chunk (the scheduler samples with
+        the same reading of the network's output)."""
+        kind = self.config.prediction_type
+        if kind == "epsilon":
+            return noise
+        if kind == "sample":
+            return actions
+        return self.scheduler.get_velocity(actions, noise, steps)
+
+    def _x0(self, noisy: torch.Tensor, pred: torch.Tensor, steps: torch.Tensor) -> torch.Tensor:
+        """The one-step estimate of the clean chunk from the network's output."""
+        alpha = self.scheduler.alphas_cumprod.to(noisy.device)[steps].view(-1, 1, 1)
+        kind = self.config.prediction_type
+        if kind == "epsilon":
+            return (noisy - (1 - alpha).sqrt() * pred) / alpha.sqrt()
+        if kind == "sample":
+            return pred
+        return alpha.sqrt() * noisy - (1 - alpha).sqrt() * pred
 
     def forward(self, batch: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
         """`compute_loss`: wrappers such as DistributedDataParallel sync through forward."""

@@ -400,6 +400,7 @@ def run_from_args(args: argparse.Namespace) -> int:
         "lr": args.lr,
         "warmup_steps": args.warmup_steps,
         "relative_dims": args.relative_dims,
+        "prediction_type": args.prediction_type,
     }
     config = make_config(args.profile, **{k: v for k, v in overrides.items() if v is not None})
     last = train(
