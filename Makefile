@@ -11,9 +11,10 @@ $(STAMP): pyproject.toml scripts/setup.sh
 
 setup: $(STAMP)
 
-## The main job: a short simulated episode batch, GIFs and metrics in outputs/demo/.
+## The main job: the shipped learned policy and baselines on simulated strawberries, a
+## FruitSplat before/after scan of one handled fruit, and the report page in outputs/demo/.
 demo: setup
-	$(VENV)/bin/dexfruit demo --out outputs/demo
+	$(VENV)/bin/dexfruit reproduce --profile demo --out outputs/demo
 
 ## Lint and the full test suite.
 test: setup lint

@@ -623,8 +623,11 @@ ROWS = {
         "0",
         ("{out}",),
     ),
-    "demo-zero-episodes": Row(
-        "dexfruit demo --episodes 0 --out {out}", "at least 1", "0", ("{out}",)
+    "reproduce-zero-jobs": Row(
+        "dexfruit reproduce --profile smoke --jobs 0 --out {out}", "at least 1", "0", ("{out}",)
+    ),
+    "reproduce-into-a-folder-that-is-no-run": Row(
+        "dexfruit reproduce --profile smoke --out {folder}", "holds no reproduce run"
     ),
     "collect-unknown-size": Row(
         "dexfruit collect --fruit tomato --size large --out {out} --no-progress",

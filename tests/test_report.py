@@ -47,9 +47,9 @@ def test_report_writes_table_one_figures_and_clips(evaluations: list[Path], tmp_
         assert (report / name).stat().st_size > 1000
 
 
-def test_report_page_loads_offline_in_chromium(evaluations: list[Path], tmp_path: Path):
-    report = tmp_path / "report"
-    assert main(["report", *map(str, evaluations), "--out", str(report)]) == 0
+def page_checks(index: Path, tmp_path: Path) -> tuple[dict[str, str], str]:
+    """Open a report page in headless Chromium: its self-check (images, broken images,
+    errors) and the page as the browser built it."""
     assert Path(CHROMIUM).exists(), "Chromium is missing: `make setup` installs it"
     flags = [
         "--headless",
@@ -64,17 +64,19 @@ def test_report_page_loads_offline_in_chromium(evaluations: list[Path], tmp_path
         "--dump-dom",
     ]
     done = subprocess.run(
-        [CHROMIUM, *flags, (report / "index.html").as_uri()],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=True,
+        [CHROMIUM, *flags, index.as_uri()], capture_output=True, text=True, timeout=120, check=True
     )
     body = re.search(r"</head><body([^>]*)>", done.stdout)
     assert body, done.stderr[-2000:]
-    checks = dict(re.findall(r'data-([a-z-]+)="(\d+)"', body.group(1)))
+    return dict(re.findall(r'data-([a-z-]+)="(\d+)"', body.group(1))), done.stdout
+
+
+def test_report_page_loads_offline_in_chromium(evaluations: list[Path], tmp_path: Path):
+    report = tmp_path / "report"
+    assert main(["report", *map(str, evaluations), "--out", str(report)]) == 0
+    checks, page = page_checks(report / "index.html", tmp_path)
     assert checks == {"images": "4", "broken-images": "0", "errors": "0"}, checks
-    table = re.search(r'<table id="table1">(.*?)</table>', done.stdout, re.S).group(1)
+    table = re.search(r'<table id="table1">(.*?)</table>', page, re.S).group(1)
     assert table.count("<tr>") == 3 and table.count("<td>") == 2 * len(COLUMNS)
     assert "[paper" not in table  # no paper row for these controllers
 

@@ -89,7 +89,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     from dexfruit.evaluation.report import build_report
 
-    result = build_report(args.evaluations, args.out)
+    result = build_report(args.evaluations, args.out, args.fruitsplat)
     print(f"report: {result['index']} (Table I also in table1.md and table1.csv)")
     return 0
 
@@ -107,31 +107,15 @@ def _print_summary(report: dict) -> None:
     )
 
 
-def _demo(args: argparse.Namespace) -> int:
-    """The quick end-to-end demo: both scripted grasps on small and large strawberries."""
-    from dexfruit.evaluation.rollout import RolloutConfig, run_rollouts
+def _reproduce(args: argparse.Namespace) -> int:
+    from dexfruit.evaluation.reproduce import PROFILES, reproduce
 
-    if args.episodes < 1:
-        raise ValueError(f"--episodes must be at least 1, got {args.episodes}")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    reports = []
-    for size in ("small", "large"):
-        for controller in ("scripted", "scripted-fixed"):
-            config = RolloutConfig(
-                controller=controller,
-                fruit="strawberry",
-                size=size,
-                episodes=args.episodes,
-                seed=args.seed,
-            )
-            video = out / f"{controller}_strawberry_{size}.gif"
-            report = run_rollouts(config, video_path=video, video_episodes=1)
-            report.pop("episodes")
-            _print_summary(report)
-            reports.append(report)
-    (out / "metrics.json").write_text(json.dumps(reports, indent=2))
-    print(f"videos and metrics.json written to {out}/")
+    if args.jobs < 1:
+        raise ValueError(f"--jobs must be at least 1, got {args.jobs}")
+    index = reproduce(
+        PROFILES[args.profile], args.out, jobs=args.jobs, progress=not args.no_progress
+    )
+    print(f"report: {index}")
     return 0
 
 
@@ -545,19 +529,34 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("evaluations", nargs="+", metavar="EVAL_DIR", help="`dexfruit evaluate` folders")
     p.add_argument("--out", required=True, help="report folder (created; files replaced)")
+    p.add_argument(
+        "--fruitsplat",
+        nargs="*",
+        default=[],
+        metavar="DIR",
+        help="FruitSplat before/after folders of `dexfruit reproduce` (OUT/fruitsplat/*)",
+    )
     p.set_defaults(func=_report)
 
     p = sub.add_parser(
-        "demo",
-        help="quick end-to-end demo on simulated strawberries",
-        description="Both scripted grasps on small and large strawberries: prints metrics "
-        "and writes one GIF per run (wrist view, both DenseTact images, their difference "
-        "images) and metrics.json.",
+        "reproduce",
+        help="the paper's study end to end: policies, evaluation, FruitSplat scans, report",
+        description="Every stage of the paper's study into OUT, each cached and resumed where "
+        "it stopped: the policies (shipped in models/ where they fit, else expert demos and "
+        "training), the evaluation protocol for each policy and baseline, turntable scans of "
+        "one handled fruit before and after its regrasps, FruitSplat on both, and the report "
+        "page (OUT/report/index.html). Profiles: smoke (a tiny trained policy, every stage in "
+        "minutes), demo (the shipped policy and a trimmed protocol, the main job), quick (the "
+        "full protocol at cpu-profile sizes, hours) and paper (the paper's policy settings, "
+        "for GPUs).",
     )
-    p.add_argument("--out", default="outputs/demo")
-    p.add_argument("--episodes", type=int, default=3)
-    p.add_argument("--seed", type=int, default=0)
-    p.set_defaults(func=_demo)
+    p.add_argument("--profile", choices=("smoke", "demo", "quick", "paper"), default="demo")
+    p.add_argument("--out", required=True, help="run folder (resumed if it holds this profile)")
+    p.add_argument(
+        "--jobs", type=int, default=2, help="evaluation processes (default: %(default)s)"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=_reproduce)
 
     p = sub.add_parser(
         "tactile", help="tactile tools: contact energy, appearance statistics, calibration"

@@ -282,7 +282,9 @@ def _trimmed(e: Evaluation) -> list[str]:
     return notes
 
 
-def _page(evaluations: list[Evaluation], rows: list[dict], figures: list[str], clips) -> str:
+def _page(
+    evaluations: list[Evaluation], rows: list[dict], figures: list[str], clips, scans: str
+) -> str:
     """index.html: no scripts from elsewhere, every image a file beside it."""
     esc = html.escape
     index = {(r["method"], r["fruit"], r["metric"]): r for r in rows}
@@ -364,6 +366,11 @@ FruitSplat's before/after change. Best measured value per column in bold.</p>
 <h2>Results chart</h2>{figures_html}
 <h2>Clips</h2><p>Wrist camera, both DenseTact images (top) and their change from the
 untouched reference (bottom).</p>{clips_html or "<p>No evaluation filmed a clip.</p>"}
+<h2>FruitSplat: one handled fruit before and after</h2>
+<p>The fruit of one regrasp series, scanned on a turntable before its first grasp and after
+its last, reconstructed as a 3D Gaussian splat with fruit and bruise probabilities; the
+bruised share of its fruit Gaussians beside the simulator's true bruised surface.</p>
+{scans}
 <h2>Provenance</h2>
 <table id="provenance"><tr><th>evaluation</th><th>method</th><th>source</th><th>seeds</th>
 <th>processor</th><th>code</th><th>departures from the paper's protocol</th></tr>
@@ -372,8 +379,51 @@ untouched reference (bottom).</p>{clips_html or "<p>No evaluation filmed a clip.
 """
 
 
-def build_report(eval_dirs: list[str | Path], out: str | Path) -> dict:
-    """Write the report folder; returns {"index": path, "rows": Table I rows}."""
+def _fruitsplat_section(scans: list[Path], out: Path) -> str:
+    """Before vs after handling, per scanned fruit: the simulator's true bruised surface
+    beside FruitSplat's reading of the two scans, the first frames and the comparison page
+    (copied beside index.html)."""
+    esc = html.escape
+    if not scans:
+        return "<p>No fruit was scanned.</p>"
+    rows, pictures = [], []
+    for folder in scans:
+        summary_file = folder / "summary.json"
+        if not summary_file.is_file():
+            raise ValueError(f"{folder} holds no summary.json of a FruitSplat before/after run")
+        s = json.loads(summary_file.read_text())
+        name = folder.name
+        shutil.copyfile(folder / "compare.html", out / f"fruitsplat-{name}.html")
+        for label in ("before", "after"):
+            shutil.copyfile(s["frames"][label], out / f"scan-{name}-{label}.png")
+            pictures.append(
+                f'<figure><img src="scan-{esc(name)}-{label}.png" alt="{esc(name)} {label}">'
+                f"<figcaption>{esc(name)}, {label}</figcaption></figure>"
+            )
+        true, splat = s["true_bruise_pct"], s["fruitsplat_bruise_pct"]
+        rows.append(
+            f"<tr><td>{esc(name)}</td><td>{true['before']:.2f}</td><td>{true['after']:.2f}</td>"
+            f"<td>{splat['before']:.2f}</td><td>{splat['after']:.2f}</td>"
+            f"<td>{splat['after'] - splat['before']:+.2f}</td>"
+            f"<td>{s['psnr']['before']:.1f} / {s['psnr']['after']:.1f}</td>"
+            f'<td><a href="fruitsplat-{esc(name)}.html">renders</a></td></tr>'
+        )
+    return (
+        '<table id="fruitsplat"><tr><th>fruit, method</th><th>true bruise % before</th>'
+        "<th>true after</th><th>FruitSplat before</th><th>FruitSplat after</th>"
+        "<th>FruitSplat change (the paper's bruise column)</th><th>held-out PSNR dB</th>"
+        f"<th>splat</th></tr>{''.join(rows)}</table>{''.join(pictures)}"
+    )
+
+
+def build_report(
+    eval_dirs: list[str | Path], out: str | Path, fruitsplat: list[str | Path] = ()
+) -> dict:
+    """Write the report folder; returns {"index": path, "rows": Table I rows}.
+
+    ``fruitsplat``: before/after folders of `dexfruit reproduce` (summary.json and
+    compare.html of FruitSplat on scans of one handled fruit), shown in their own section.
+    """
     if not eval_dirs:
         raise ValueError("give at least one `dexfruit evaluate` folder")
     evaluations = [load_evaluation(p) for p in eval_dirs]
@@ -388,10 +438,11 @@ def build_report(eval_dirs: list[str | Path], out: str | Path) -> dict:
             name = f"clip-{e.method}-{e.fruit}-{clip.stem}.gif"
             shutil.copyfile(clip, out / name)
             clips.append((name, f"{e.label}, {e.fruit}, {clip.stem}"))
+    scans = _fruitsplat_section([Path(p) for p in fruitsplat], out)
     files = {
         "table1.md": table1_markdown(evaluations, rows),
         "table1.csv": _csv(rows),
-        "index.html": _page(evaluations, rows, figures, clips),
+        "index.html": _page(evaluations, rows, figures, clips, scans),
     }
     for name, text in files.items():
         with atomic_output(out / name) as f:

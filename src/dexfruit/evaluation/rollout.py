@@ -12,6 +12,7 @@ as the paper's protocol does (25-50 trials per fruit).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -22,7 +23,7 @@ from tqdm import tqdm
 from dexfruit.sim.controllers import CONTROLLERS
 from dexfruit.sim.env import PickPlaceEnv
 from dexfruit.sim.probe import stiffness_pct
-from dexfruit.sim.world import WorldConfig
+from dexfruit.sim.world import FruitWorld, WorldConfig
 from dexfruit.tactile import TACTILE_KEYS, tactile_differences
 from dexfruit.video import check_video_path, write_video
 
@@ -116,11 +117,14 @@ def run_rollouts(
     video_episodes: int = 2,
     progress: bool = True,
     controller=None,
+    on_fruit: Callable[[FruitWorld, int], None] | None = None,
 ) -> dict:
     """Run the episodes; returns the metrics as a JSON-ready dict.
 
     ``controller``: any object with ``reset(obs, info, rng)`` and ``act(obs, dt)`` to run
     instead of the one `make_controller` makes from the config (e.g. a diagnostic policy).
+    ``on_fruit(world, episodes_done)`` is called after the first reset (0) and after the
+    last episode (``config.episodes``), e.g. to scan the fruit a regrasp series handled.
     """
     if config.episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {config.episodes}")
@@ -164,6 +168,8 @@ def run_rollouts(
     )
     for ep in bar:
         obs, info = env.reset(seed=config.seed + ep if ep == 0 or not config.same_fruit else None)
+        if ep == 0 and on_fruit is not None:
+            on_fruit(env.world, 0)
         before = env.initial_probe if config.same_fruit else env.probe()
         # Each episode's own stream (the expert's manner, a policy's sampling noise) from its
         # own seed, so trials are independent and N episodes from seed K record what N
@@ -201,6 +207,8 @@ def run_rollouts(
             }
         )
         bar.set_postfix(success=np.mean([e["success"] for e in episodes]))
+    if on_fruit is not None:
+        on_fruit(env.world, config.episodes)
     env.close()
     if video_path is not None and frames:
         write_video(video_path, frames, fps=env.config.control_hz)

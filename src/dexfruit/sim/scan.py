@@ -279,18 +279,12 @@ def scan_fruit(
     config: ScanConfig | None = None,
     progress: bool = True,
 ) -> dict:
-    """Draw a fruit (seeded), optionally damage it with `grasps` over-squeezes, scan it.
-
-    The scan is rendered beside ``out`` and moved into place when complete; an ``out``
-    that already holds files is refused (old and new frames must never mix).
-    """
+    """Draw a fruit (seeded), optionally damage it with `grasps` over-squeezes, scan it
+    (`scan_world`)."""
     out = Path(out)
     if grasps < 0:
         raise ValueError(f"grasps must be 0 or more, got {grasps}")
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"{out} is a file; a scan writes a folder")
-    if out.exists() and any(out.iterdir()):
-        raise ValueError(f"{out} is not empty; scan into a new folder")
+    _check_scan_out(out)  # before the world is built
     config = config or ScanConfig()
     # Damaged with a rigid gripper, as before the jaw became compliant: a compliant jaw
     # cannot press hard enough to leave the few-percent bruises FruitSplat is measured on.
@@ -303,18 +297,39 @@ def scan_fruit(
         tactile_size=48,
         catalogue=replace(catalogue, gripper=rigid),
     )
-    env.reset(seed=seed)
-    damaging_grasps(env, grasps)
+    try:
+        env.reset(seed=seed)
+        damaging_grasps(env, grasps)
+        return scan_world(env.world, out, config, progress)
+    finally:
+        env.close()
+
+
+def _check_scan_out(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out} is a file; a scan writes a folder")
+    if out.exists() and any(out.iterdir()):
+        raise ValueError(f"{out} is not empty; scan into a new folder")
+
+
+def scan_world(
+    world: FruitWorld, out: Path, config: ScanConfig | None = None, progress: bool = True
+) -> dict:
+    """Scan the world's fruit as it is now (e.g. after a policy's regrasps) into ``out``.
+
+    Rendered beside ``out`` and moved into place when complete; an ``out`` that already
+    holds files is refused (old and new frames must never mix).
+    """
+    out = Path(out)
+    _check_scan_out(out)
     staging = out.with_name(f".{out.name}.scanning-{os.getpid()}")
     shutil.rmtree(staging, ignore_errors=True)
     staging.mkdir(parents=True)
     try:
-        truth = render_scan(env.world, staging, config, progress)
+        truth = render_scan(world, staging, config or ScanConfig(), progress)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
-    finally:
-        env.close()
     if out.exists():
         out.rmdir()  # empty, checked above
     os.replace(staging, out)
