@@ -1,10 +1,10 @@
 """The policies that ship in models/ still behave as measured in today's simulator.
 
 A change to the world, the tactile synthesis or the preprocessing that breaks trained
-policies fails here, not in a user's evaluation. The shipped strawberry policy is weak (15/72
-single-draw successes on held-out fruit, its model card), so the bars sit below what it does
-on held-out seeds (the demos used 100-179 and 2000-2079): on 12 medium fruit it lifted 4 and
-placed 3; a policy broken by such a change lifts none.
+policies fails here, not in a user's evaluation. The shipped strawberry policy picks and
+places 67 of 72 held-out strawberries with one draw (its model card); on the 6 medium
+fruit of seeds 1000-1005 it lifted 6 and placed 5, so the bars sit just below that, and a
+policy broken by such a change lifts none.
 """
 
 from __future__ import annotations
@@ -39,12 +39,12 @@ def test_the_shipped_strawberry_policy_still_lifts_and_places_fruit_with_one_dra
     config = RolloutConfig(
         fruit="strawberry",
         size="medium",
-        episodes=12,
+        episodes=6,
         seed=1000,
         checkpoint=str(STRAWBERRY),
         samples=1,
     )
     report = run_rollouts(config, progress=False)
     lifted = sum(e["lifted"] for e in report["episodes"])
-    assert lifted >= 2 and report["successes"] >= 1, report["episodes"]
-    assert report["failures"]["missed grasp"] <= 3
+    assert lifted >= 5 and report["successes"] >= 4, report["episodes"]
+    assert report["failures"]["missed grasp"] == 0

@@ -25,7 +25,7 @@ class Policy:
 
     ``samples`` > 1 draws that many chunks per call and returns their element-wise median:
     the median of K draws keeps the distribution's mode when a few samples stray to another
-    phase of the task (on the CPU profile, single draws stray by up to 4 cm; BENCHMARKS.md).
+    phase of the task (as the noise-predicting head's did by up to 4 cm; BENCHMARKS.md).
 
     ``device`` runs the network there (``"cuda"`` for the paper-size policy on a GPU).
     The sampling noise is always drawn on the CPU, so a seed gives the same actions on every
