@@ -1,10 +1,10 @@
 """The policies that ship in models/ still behave as measured in today's simulator.
 
 A change to the world, the tactile synthesis or the preprocessing that breaks trained
-policies fails here, not in a user's evaluation. The shipped strawberry policy picks and
-places 67 of 72 held-out strawberries with one draw (its model card); on the 6 medium
-fruit of seeds 1000-1005 it lifted 6 and placed 5, so the bars sit just below that, and a
-policy broken by such a change lifts none.
+policies fails here, not in a user's evaluation. The shipped strawberry policies pick and
+place 67 of 72 held-out strawberries each with one draw (their model cards); the bars sit
+at or just below what each did on the 6 medium fruit of seeds 1000-1005, and a policy broken
+by such a change lifts none.
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ from dexfruit.evaluation.rollout import RolloutConfig, run_rollouts
 from dexfruit.policy import Policy
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
-STRAWBERRY = MODELS / "strawberry" / "dexfruit"
 
 
 @pytest.fixture(autouse=True)
@@ -27,24 +26,37 @@ def _threads() -> None:
     torch.set_num_threads(2)
 
 
-def test_the_shipped_policy_loads_with_its_card_and_fingerprint() -> None:
-    policy = Policy.load(STRAWBERRY, variant="dexfruit")
+SHIPPED = {
+    "dexfruit": {"lifted": 5, "placed": 4},  # lifted 6, placed 5 of seeds 1000-1005
+    "touch": {"lifted": 5, "placed": 5},  # lifted 6, placed 6
+}
+"""Shipped strawberry variants and their bars on the 6 medium fruit of seeds 1000-1005."""
+
+
+@pytest.mark.parametrize("variant", sorted(SHIPPED))
+def test_the_shipped_policy_loads_with_its_card_and_fingerprint(variant: str) -> None:
+    path = MODELS / "strawberry" / variant
+    policy = Policy.load(path, variant=variant)
     assert policy.config.profile == "cpu" and policy.fingerprint is not None
-    meta = json.loads((STRAWBERRY / "meta.json").read_text())
+    meta = json.loads((path / "meta.json").read_text())
     assert meta["fingerprint"]["n_episodes"] > 0
-    assert "Measured" in (STRAWBERRY / "README.md").read_text()
+    assert "Measured" in (path / "README.md").read_text()
 
 
-def test_the_shipped_strawberry_policy_still_lifts_and_places_fruit_with_one_draw() -> None:
+@pytest.mark.parametrize("variant", sorted(SHIPPED))
+def test_the_shipped_strawberry_policy_still_lifts_and_places_fruit_with_one_draw(
+    variant: str,
+) -> None:
     config = RolloutConfig(
         fruit="strawberry",
         size="medium",
         episodes=6,
         seed=1000,
-        checkpoint=str(STRAWBERRY),
+        checkpoint=str(MODELS / "strawberry" / variant),
         samples=1,
     )
     report = run_rollouts(config, progress=False)
     lifted = sum(e["lifted"] for e in report["episodes"])
-    assert lifted >= 5 and report["successes"] >= 4, report["episodes"]
+    bars = SHIPPED[variant]
+    assert lifted >= bars["lifted"] and report["successes"] >= bars["placed"], report["episodes"]
     assert report["failures"]["missed grasp"] == 0
