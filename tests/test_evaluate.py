@@ -113,7 +113,7 @@ def test_evaluate_writes_records_and_summary_and_resumes(
     # Another protocol into the same folder is refused, and nothing there changes.
     before = (out / "records.jsonl").read_bytes()
     assert main(_evaluate(out, "--fresh", "3")) == 2
-    assert "another config" in capsys.readouterr().err
+    assert "its config differs" in capsys.readouterr().err
     assert (out / "records.jsonl").read_bytes() == before
 
 

@@ -91,7 +91,7 @@ def test_a_second_call_finds_every_stage_done(smoke: Path, capsys: pytest.Captur
 
 def test_a_folder_of_another_profile_is_refused(smoke: Path) -> None:
     saved = (smoke / "profile.json").read_text()
-    with pytest.raises(ValueError, match="another profile"):
+    with pytest.raises(ValueError, match="its profile differs"):
         reproduce(PROFILES["demo"], smoke)
     assert (smoke / "profile.json").read_text() == saved
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import uuid
@@ -44,3 +45,25 @@ def replace_folder(staging: Path, out: Path) -> None:
         os.replace(out, replaced)
     os.replace(staging, out)
     shutil.rmtree(replaced, ignore_errors=True)
+
+
+def claim_folder(out: Path, name: str, record: dict, what: str) -> None:
+    """Save ``record`` as ``out/name`` in a new or empty folder; a folder holding one must
+    hold the same, so a resumed run never mixes two settings' results."""
+    out = Path(out)
+    saved = out / name
+    wanted = json.loads(json.dumps(record))  # tuples as lists, as read back
+    if saved.exists():
+        found = json.loads(saved.read_text())
+        if found != wanted:
+            differ = sorted(k for k in wanted if found.get(k) != wanted[k])
+            raise ValueError(
+                f"{out} holds another {what}: its {saved.stem} differs in {differ}; choose a "
+                "new --out, or repeat the original command to resume it (nothing was changed)"
+            )
+        return
+    if out.exists() and any(out.iterdir()):
+        raise ValueError(f"{out} is not empty and holds no {what}; choose a new --out")
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_output(saved) as f:
+        f.write(json.dumps(wanted, indent=2).encode())

@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from dexfruit import __version__
 from dexfruit.evaluation.rollout import FAILURES, RolloutConfig, run_rollouts, success_interval
-from dexfruit.files import atomic_output
+from dexfruit.files import atomic_output, claim_folder
 from dexfruit.machine import cpu_name
 from dexfruit.sim.catalogue import load_catalogue
 
@@ -228,26 +228,6 @@ def _results(
             yield unit, future.result()
 
 
-def _check_out(out: Path, config: EvaluateConfig) -> None:
-    """A new output folder gets the config; an old one must hold the same evaluation."""
-    saved = out / "config.json"
-    wanted = json.loads(json.dumps(asdict(config)))  # tuples as lists, as read back
-    if saved.exists():
-        found = json.loads(saved.read_text())
-        if found != wanted:
-            differ = sorted(k for k in wanted if found.get(k) != wanted[k])
-            raise ValueError(
-                f"{out} holds an evaluation with another config (differs in {differ}); "
-                "choose a new --out, or repeat the original command to resume it"
-            )
-        return
-    if out.exists() and any(out.iterdir()):
-        raise ValueError(f"{out} exists and is not an evaluation folder; choose a new --out")
-    out.mkdir(parents=True, exist_ok=True)
-    with atomic_output(saved) as f:
-        f.write(json.dumps(wanted, indent=2).encode())
-
-
 def evaluate(
     config: EvaluateConfig,
     out: str | Path,
@@ -265,7 +245,7 @@ def evaluate(
     if clips < 0:
         raise ValueError(f"clips must be 0 or more, got {clips}")
     out = Path(out)
-    _check_out(out, config)
+    claim_folder(out, "config.json", asdict(config), "evaluation")
     units = plan(config)
     records = Records(out / "records.jsonl", units)
     done = records.done()

@@ -33,7 +33,7 @@ from typing import Any
 from dexfruit.evaluation.protocol import HELD_OUT_SEED, EvaluateConfig, evaluate, plan
 from dexfruit.evaluation.report import build_report
 from dexfruit.evaluation.rollout import RolloutConfig, run_rollouts
-from dexfruit.files import atomic_output
+from dexfruit.files import atomic_output, claim_folder
 from dexfruit.fruitsplat.pipeline import quick_run_config
 from dexfruit.fruitsplat.pipeline import run as fruitsplat_run
 from dexfruit.fruitsplat.report import compare_runs
@@ -187,22 +187,6 @@ def _evaluation(profile: ReproduceProfile, fruit: str, method: str, checkpoint: 
     )
 
 
-def _check_profile(out: Path, profile: ReproduceProfile) -> None:
-    saved = out / "profile.json"
-    wanted = json.loads(json.dumps(profile.to_dict()))
-    if saved.exists():
-        if json.loads(saved.read_text()) != wanted:
-            raise ValueError(
-                f"{out} holds a reproduce run with another profile ({saved}); choose another "
-                "--out (nothing was changed)"
-            )
-        return
-    if out.exists() and any(out.iterdir()):
-        raise ValueError(f"{out} is not empty and holds no reproduce run; choose a new --out")
-    with atomic_output(saved) as f:
-        f.write(json.dumps(wanted, indent=2).encode())
-
-
 def _scan_handled_fruit(
     evaluation: EvaluateConfig, method: str, profile: ReproduceProfile, out: Path, progress: bool
 ) -> tuple[Path, Path, int]:
@@ -282,7 +266,7 @@ def reproduce(
 ) -> Path:
     """Run (or resume) every stage into ``out``; returns the report's ``index.html``."""
     out = Path(out)
-    _check_profile(out, profile)
+    claim_folder(out, "profile.json", profile.to_dict(), "reproduce run")
     checkpoints: dict[tuple[str, str], Path] = {}
     for fruit in profile.fruits:
         for variant in profile.variants:
