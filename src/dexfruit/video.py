@@ -1,11 +1,16 @@
-"""GIF / MP4 output, the one video writer of rollouts, episode viewers and scans."""
+"""GIF / MP4 output, the one video writer of rollouts, episode viewers and scans, and the
+one layout of their sensor frames."""
 
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
+
+from dexfruit.images import resize_square
+from dexfruit.tactile.keys import TACTILE_KEYS, tactile_differences
 
 VIDEO_SUFFIXES = (".gif", ".mp4")
 
@@ -25,6 +30,20 @@ def check_video_path(path: str | Path) -> Path:
     if not os.access(path.parent, os.W_OK):
         raise ValueError(f"video {path}: its folder {path.parent} is not writable")
     return path
+
+
+def sensor_mosaic(frames: Mapping[str, np.ndarray], size: int) -> np.ndarray:
+    """The wrist view and both tactile images over a blank tile and the two difference images
+    (2 x 3 tiles of `size` px), the layout of every rollout clip and episode video.
+
+    `frames` holds one step (H, W, 3) or a stack (T, H, W, 3) of each observation key and
+    the tactile references; returns (..., 2 * size, 3 * size, 3) uint8.
+    """
+    diffs = [np.repeat(d[..., None], 3, -1) for d in tactile_differences(frames)]
+    top = [frames["wrist_rgb"], *(frames[k] for k in TACTILE_KEYS)]
+    top, bottom = ([resize_square(np.asarray(im), size) for im in row] for row in (top, diffs))
+    bottom.insert(0, np.zeros_like(top[0]))
+    return np.concatenate([np.concatenate(top, axis=-2), np.concatenate(bottom, axis=-2)], -3)
 
 
 def write_video(path: str | Path, frames: list[np.ndarray] | np.ndarray, fps: float) -> Path:

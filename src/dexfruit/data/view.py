@@ -1,9 +1,9 @@
 """Look at recorded episodes: a video of one episode and a plot of actions across episodes.
 
-The video shows, per step, the wrist image, both DenseTact images and their
-difference images (computed with the shared `dexfruit.tactile` code, as the policy
-sees them), above a strip with the contact energy of both sensors against tau
-and the gripper command, with a cursor at the current step.
+The video shows, per step, the wrist image, both DenseTact images and their difference
+images (`dexfruit.video.sensor_mosaic`, as the policy sees them), above a strip with the
+contact energy of both sensors against tau and the gripper command, with a cursor at the
+current step.
 """
 
 from __future__ import annotations
@@ -18,9 +18,8 @@ import numpy as np  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 
 from dexfruit.data.store import EpisodeStore  # noqa: E402
-from dexfruit.images import resize_square  # noqa: E402
-from dexfruit.tactile import TACTILE_KEYS, TAU, reference_key, tactile_differences  # noqa: E402
-from dexfruit.video import check_video_path, write_video  # noqa: E402
+from dexfruit.tactile import TAU, reference_key  # noqa: E402
+from dexfruit.video import check_video_path, sensor_mosaic, write_video  # noqa: E402
 
 ACTION_LABELS = ("x", "y", "z", "r00", "r01", "r02", "r10", "r11", "r12", "gripper")
 
@@ -60,12 +59,7 @@ def episode_frames(store: EpisodeStore, index: int, tile: int = 128) -> list[np.
     """One RGB frame per step of episode `index`."""
     ep = store.get_episode(index)
     refs = {reference_key(k): ref for k, ref in store.references(index).items()}
-    diffs = [np.repeat(d[..., None], 3, -1) for d in tactile_differences(ep | refs)]
-    tiles = [
-        resize_square(images, tile)
-        for images in (ep["wrist_rgb"], *(ep[k] for k in TACTILE_KEYS), *diffs)
-    ]
-    top = np.concatenate(tiles, axis=2)
+    top = sensor_mosaic(ep | refs, tile)
     strip, columns = _strip(
         ep["contact_energy"], ep["action"][:, 9], top.shape[2], float(store.attrs["control_hz"])
     )

@@ -24,8 +24,8 @@ from dexfruit.sim.controllers import CONTROLLERS
 from dexfruit.sim.env import PickPlaceEnv
 from dexfruit.sim.probe import stiffness_pct
 from dexfruit.sim.world import FruitWorld, WorldConfig
-from dexfruit.tactile import TACTILE_KEYS, tactile_differences
-from dexfruit.video import check_video_path, write_video
+from dexfruit.tactile import TACTILE_KEYS
+from dexfruit.video import check_video_path, sensor_mosaic, write_video
 
 
 @dataclass(frozen=True)
@@ -95,20 +95,6 @@ def failure_kind(success: bool, dropped: bool, lifted: bool, held: bool) -> str 
     if not lifted:
         return "missed grasp"
     return "not released" if held else "not placed"
-
-
-def video_frame(obs: dict) -> np.ndarray:
-    """Wrist view, both tactile images and their difference images, side by side."""
-    size = obs[TACTILE_KEYS[0]].shape[0]
-    wrist = obs["wrist_rgb"]
-    if wrist.shape[0] != size:
-        from PIL import Image
-
-        wrist = np.asarray(Image.fromarray(wrist).resize((size, size)))
-    diffs = [np.repeat(d[..., None], 3, -1) for d in tactile_differences(obs)]
-    top = np.concatenate([wrist, *(obs[k] for k in TACTILE_KEYS)], axis=1)
-    bottom = np.concatenate([np.zeros_like(wrist), *diffs], axis=1)
-    return np.concatenate([top, bottom], axis=0)
 
 
 def run_rollouts(
@@ -185,7 +171,7 @@ def run_rollouts(
             if info["held"]:
                 hold_forces.append(float(info["contact_force"].mean()))
             if video_path is not None and ep < video_episodes:
-                frames.append(video_frame(obs))
+                frames.append(sensor_mosaic(obs, obs[TACTILE_KEYS[0]].shape[0]))
             if terminated or truncated:
                 break
         after = env.probe()
