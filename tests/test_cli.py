@@ -176,3 +176,25 @@ def test_command_defaults_are_the_config_defaults(
             assert action.default == defaults[field], action.dest
             checked += 1
     assert checked >= 2
+
+
+def _command_parsers(parser, path=()):
+    """Every (sub)command's parser with its path, e.g. ("data", "view")."""
+    import argparse
+
+    yield path, parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, child in action.choices.items():
+                yield from _command_parsers(child, (*path, name))
+
+
+def test_every_help_page_renders_its_percent_signs() -> None:
+    """argparse %-formats option help but prints a description as written, so a '%%' that
+    option help needs shows doubled in a description."""
+    pages = dict(_command_parsers(build_parser()))
+    assert len(pages) > 15 and ("data", "view") in pages
+    for path, parser in pages.items():
+        page = parser.format_help()
+        assert "usage: dexfruit" in page, path
+        assert "%%" not in page, f"dexfruit {' '.join(path)} --help shows '%%'"

@@ -427,7 +427,7 @@ def build_parser() -> argparse.ArgumentParser:
         "rollout",
         help="run episodes of a grasp controller and print metrics",
         description="Run N pick-and-place episodes in the simulated world and print the "
-        "paper's metrics: success rate, drop rate, true bruised surface %% and %% stiffness "
+        "paper's metrics: success rate, drop rate, true bruised surface % and % stiffness "
         "kept (stiffness probe after vs before).",
     )
     _add_method_options(p)
@@ -461,9 +461,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Evaluate one method (a trained policy or a scripted controller) on one "
         "fruit kind with the paper's protocol (Section V). Per size class: --fresh "
         "independent trials, each a fresh fruit from its own seed, for the success rate "
-        "(with a 95 %% confidence interval and how each failure happened); then --trials "
-        "grasps of one fruit instance so damage builds up, for the true bruised surface %% "
-        "and the %% stiffness kept after the last grasp. Records go to OUT/records.jsonl as "
+        "(with a 95 % confidence interval and how each failure happened); then --trials "
+        "grasps of one fruit instance so damage builds up, for the true bruised surface % "
+        "and the % stiffness kept after the last grasp. Records go to OUT/records.jsonl as "
         "trials finish (re-running the same command resumes), the summary to "
         "OUT/summary.json.",
     )
@@ -524,7 +524,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Turn `dexfruit evaluate` folders (one method on one fruit each) into a "
         "report folder that works offline: index.html with Table I in the paper's layout "
         "(the paper's own figures beside ours, the best in bold), success per size class "
-        "with 95 %% intervals, stiffness kept and bruise after the regrasps, clips of "
+        "with 95 % intervals, stiffness kept and bruise after the regrasps, clips of "
         "trials and where every number came from; also table1.md and table1.csv.",
     )
     p.add_argument("evaluations", nargs="+", metavar="EVAL_DIR", help="`dexfruit evaluate` folders")
@@ -773,7 +773,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="render a turntable capture of a simulated fruit, with ground truth",
         description="Render a 360-degree turntable capture of one simulated fruit (fresh, or "
         "after --grasps over-squeezing grasps): DIR/video.mp4, DIR/images/, a nerfstudio-style "
-        "DIR/transforms.json, and DIR/ground_truth.json with the true bruised surface %% and "
+        "DIR/transforms.json, and DIR/ground_truth.json with the true bruised surface % and "
         "per-frame fruit and bruise masks (DIR/masks/) from the simulator's damage state.",
     )
     p.add_argument("--fruit", choices=FRUITS, default="strawberry")

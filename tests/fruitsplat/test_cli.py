@@ -127,4 +127,5 @@ def test_every_help_page_renders(command: list[str], capsys: pytest.CaptureFixtu
     with pytest.raises(SystemExit) as exit_info:
         main([*command, "--help"])
     assert exit_info.value.code == 0
-    assert "usage: fruitsplat" in capsys.readouterr().out
+    page = capsys.readouterr().out
+    assert "usage: fruitsplat" in page and "%%" not in page
