@@ -13,17 +13,11 @@ import json
 from pathlib import Path
 
 import pytest
-import torch
 
 from dexfruit.evaluation.rollout import RolloutConfig, run_rollouts
 from dexfruit.policy import Policy
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
-
-
-@pytest.fixture(autouse=True)
-def _threads() -> None:
-    torch.set_num_threads(2)
 
 
 SHIPPED = {
