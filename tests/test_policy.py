@@ -281,8 +281,8 @@ def test_normalizer_passes_unscaled_dims_through_and_never_blows_up_tilt_noise()
 def test_every_variant_overfits_the_tiny_store(
     store_path: str, variant: str, relative: tuple[int, ...]
 ) -> None:
-    # A one-level U-Net learns in a few hundred steps; the loss is measured on fixed draws
-    # of noise and timesteps (16 per window) before and after training.
+    # A one-level U-Net learns fast: after 80 steps the loss on fixed draws of noise and
+    # timesteps (16 per window) is 89-3800x lower than before (2026-12-20), 10x is the bar.
     config = tiny_config(
         variant=variant,
         augment=False,
@@ -308,7 +308,7 @@ def test_every_variant_overfits_the_tiny_store(
 
     before = probe_loss()
     optimizer = torch.optim.AdamW(model.parameters(), lr=4e-3)
-    for _ in range(220):
+    for _ in range(80):
         loss, metrics = model.compute_loss(batch)
         optimizer.zero_grad()
         loss.backward()
