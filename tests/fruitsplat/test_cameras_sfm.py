@@ -164,20 +164,33 @@ def test_sfm_recovers_the_orbit_up_to_similarity(scan, tmp_path):
     focal = result.cameras[0].K[0, 0]
     assert abs(focal / known[0].K[0, 0] - 1) < 0.3
     assert (result.cameras[0].width, result.cameras[0].height) == (96, 96)
-    # Reproducible: a second run gives the same poses up to the float noise of the threaded
-    # bundle adjuster (threaded matching gave other poses, at times 5 frames fewer).
-    again = estimate_poses(
-        [c.image_path for c in known], tmp_path / "sfm-again", masks=masks, progress=False
+
+
+def test_sfm_is_reproducible(scan, tmp_path):
+    """A second run gives the same poses up to the float noise of the threaded bundle
+    adjuster (threaded matching gave other poses, at times 5 frames fewer); 12 frames of
+    the orbit, as the nondeterminism would show on any number."""
+    out, _ = scan
+    known = read_transforms(out / "transforms.json")[:12]
+    masks = [out / "masks" / f"fruit_{c.name.removeprefix('frame_')}.png" for c in known]
+    first, again = (
+        estimate_poses([c.image_path for c in known], tmp_path / name, masks=masks, progress=False)
+        for name in ("sfm", "sfm-again")
     )
-    assert [c.name for c in again.cameras] == [c.name for c in result.cameras]
+    assert first.n_registered >= 10
+    assert [c.name for c in again.cameras] == [c.name for c in first.cameras]
     # The gauge (BA's similarity freedom) drifts with that noise too, so compare after
     # aligning the second run to the first. The noise depends on thread timing: on an idle
     # machine the runs agree within 0.5 % of the orbit radius, but with a training sharing
     # the 2 cores one camera moved 1.15 %; 2 % is still 6x tighter than the accuracy bound.
+    estimated = np.array([c.c2w[:3, 3] for c in first.cameras])
+    by_name = {c.name: c for c in known}
+    true = np.array([by_name[c.name].c2w[:3, 3] for c in first.cameras])
+    scale, _, _ = _umeyama(estimated, true)
     repeated = np.array([c.c2w[:3, 3] for c in again.cameras])
     s2, r2, t2 = _umeyama(repeated, estimated)
     moved = np.linalg.norm(s2 * repeated @ r2.T + t2 - estimated, axis=1)
-    assert scale * moved.max() < 0.02 * radius
+    assert scale * moved.max() < 0.02 * np.linalg.norm(true, axis=1).mean()
 
 
 def test_circular_pairs_close_the_loop(tmp_path):
