@@ -101,7 +101,7 @@ PROFILES = {
         baselines=("scripted-fixed",),
         sizes=("medium",),
         fresh=1,
-        trials=2,
+        trials=1,  # before and after one grasp: every stage runs, the fewest episodes
         shipped=False,
         demos=replace(EARLY_CLOSE_DEMOS, episodes=2, sizes=("medium",)),
         image_size=32,
