@@ -148,7 +148,7 @@ def test_box_and_opacity_filter() -> None:
     assert boxed["thresholds"] == {"fruit": 0.5, "bruise": 0.3, "min_opacity": 1 / 255, "box": 1.0}
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=15, deadline=None)  # each example renders 2 x 42 views
 @given(
     fruit_t=st.floats(0.0, 1.0),
     bruise_t=st.floats(0.0, 1.0),
