@@ -2,7 +2,7 @@
 
 A change to the world, the tactile synthesis or the preprocessing that breaks trained
 policies fails here, not in a user's evaluation. The shipped strawberry policies pick and
-place 67 of 72 held-out strawberries each with one draw (their model cards); the bars sit
+place 65-67 of 72 held-out strawberries with one draw (their model cards); the bars sit
 at or just below what each did on the 6 medium fruit of seeds 1000-1005, and a policy broken
 by such a change lifts none.
 """
@@ -23,6 +23,7 @@ MODELS = Path(__file__).resolve().parents[1] / "models"
 SHIPPED = {
     "dexfruit": {"lifted": 5, "placed": 4},  # lifted 6, placed 5 of seeds 1000-1005
     "touch": {"lifted": 5, "placed": 5},  # lifted 6, placed 6
+    "vision": {"lifted": 5, "placed": 5},  # lifted 6, placed 6
 }
 """Shipped strawberry variants and their bars on the 6 medium fruit of seeds 1000-1005."""
 
