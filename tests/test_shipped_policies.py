@@ -24,6 +24,7 @@ SHIPPED = {
     "dexfruit": {"lifted": 5, "placed": 4},  # lifted 6, placed 5 of seeds 1000-1005
     "touch": {"lifted": 5, "placed": 5},  # lifted 6, placed 6
     "vision": {"lifted": 5, "placed": 5},  # lifted 6, placed 6
+    "vision_touch": {"lifted": 5, "placed": 5},  # lifted 6, placed 6
 }
 """Shipped strawberry variants and their bars on the 6 medium fruit of seeds 1000-1005."""
 
