@@ -4,7 +4,9 @@
 episodes, trains with AdamW + cosine warm-up and an EMA copy (Diffusion Policy's recipe),
 validates the EMA weights every ``val_every`` epochs, logs to TensorBoard (``out/tb``) and
 ``out/metrics.csv`` and writes ``out/checkpoints/epoch_NNNN`` + ``last`` every epoch
-(periodic ones are kept). A non-finite loss stops the run; ``last`` stays the last good one.
+(periodic ones are kept). The run's state (weights, EMA, optimiser, schedule, epoch and
+step) is one `TrainState`, which every checkpoint saves and ``resume`` restores. A
+non-finite loss stops the run; ``last`` stays the last good one.
 ``init_from`` warm-starts a new run from another run's EMA weights (e.g. to fine-tune on a
 larger store) with a fresh optimiser, schedule and normalisers fitted on the new data.
 """
@@ -19,7 +21,7 @@ import os
 import shutil
 import time
 import warnings
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -94,6 +96,42 @@ class EMA:
         for ema_b, b in zip(self.model.buffers(), model.buffers(), strict=True):
             ema_b.copy_(b)
         self.step += 1
+
+
+@dataclass
+class TrainState:
+    """What every training step changes and `resume` restores, in one place (as gsplat's
+    strategies hand their state back): the weights, their EMA copy, the optimiser, the LR
+    schedule and where the run stands."""
+
+    model: torch.nn.Module
+    """The trained network, wrapped by accelerate (DDP) when several processes train."""
+    ema: EMA
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.LRScheduler
+    epoch: int = 0
+    """The next epoch to run."""
+    step: int = 0
+
+    def resumable(self) -> dict[str, Any]:
+        """What a checkpoint's ``train_state.pt`` holds beside its weights."""
+        return {
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "step": self.step,
+            "ema_step": self.ema.step,
+        }
+
+    def restore(self, checkpoint: Path) -> None:
+        """Continue from ``checkpoint`` (its weights are loaded before accelerate wraps
+        the model, so that every process starts from them)."""
+        saved = load_train_state(checkpoint)
+        self.ema.model.load_state_dict(load_file(checkpoint / "ema.safetensors"))
+        self.ema.step = int(saved["ema_step"])
+        self.optimizer.load_state_dict(saved["optimizer"])
+        self.scheduler.load_state_dict(saved["scheduler"])
+        self.step = int(saved["step"])
+        self.epoch = int(read_meta(checkpoint)["epoch"]) + 1
 
 
 def _worker_init(_: int) -> None:
@@ -215,6 +253,39 @@ class _MetricsLog:
         self.writer.close()
 
 
+def _train_epoch(
+    state: TrainState,
+    loader: DataLoader,
+    accelerator: Accelerator,
+    epoch: int,
+    config: PolicyConfig,
+    show: bool,
+    ckpt_dir: Path,
+) -> dict[str, float]:
+    """One pass over ``loader``, stepping ``state``; returns the epoch's mean metrics."""
+    state.model.train()
+    sums = dict.fromkeys(METRICS, 0.0)
+    bar = tqdm(loader, desc=f"epoch {epoch + 1}/{config.epochs}", disable=not show, leave=False)
+    for batch in bar:
+        loss, metrics = state.model(batch)  # forward = compute_loss (DDP syncs through it)
+        if not math.isfinite(metrics["loss"]):
+            raise TrainingDiverged(
+                f"loss is {metrics['loss']} at epoch {epoch + 1}, step {state.step}: training "
+                f"stopped; the last good checkpoint is {ckpt_dir / LAST} "
+                "(lower lr, check the data for NaNs, then --resume)"
+            )
+        state.optimizer.zero_grad(set_to_none=True)
+        accelerator.backward(loss)
+        state.optimizer.step()
+        state.scheduler.step()
+        state.ema.update(accelerator.unwrap_model(state.model))
+        state.step += 1
+        for key in METRICS:
+            sums[key] += metrics[key]
+        bar.set_postfix(loss=f"{metrics['loss']:.4f}")
+    return {key: value / max(len(loader), 1) for key, value in sums.items()}
+
+
 def train(
     config: PolicyConfig,
     data_path: str | Path,
@@ -272,7 +343,7 @@ def train(
     model.action_normalizer.fit(lowdim["action"])
     if model.state_normalizer is not None:
         model.state_normalizer.fit(lowdim[FRUIT_STATE_KEY])
-    start_epoch, state = 0, None
+    last = None
     if init_from is not None:
         _warm_start(model, init_from)
         config.extra = {**config.extra, "init_from": str(Path(init_from).resolve())}
@@ -285,12 +356,7 @@ def train(
         if meta["fingerprint"]["schema_hash"] != fingerprint["schema_hash"]:
             raise CheckpointError(f"cannot resume: {data_path} has another layout than the run's")
         model.load_state_dict(load_file(last / "model.safetensors"))
-        state = load_train_state(last)
-        start_epoch = int(meta["epoch"]) + 1
     ema = EMA(model, config)
-    if state is not None:
-        ema.model.load_state_dict(load_file(last / "ema.safetensors"))
-        ema.step = int(state["ema_step"])
 
     optimizer = torch.optim.AdamW(
         model.parameters(),
@@ -313,70 +379,40 @@ def train(
     ema.model.to(device)
     total_steps = config.epochs * len(train_loader)
     scheduler = get_cosine_schedule_with_warmup(optimizer, config.warmup_steps, total_steps)
-    if state is not None:
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
-    step = int(state["step"]) if state is not None else 0
+    state = TrainState(model, ema, optimizer, scheduler)
+    if last is not None:
+        state.restore(last)
     log = _MetricsLog(out) if accelerator.is_main_process else None
     if accelerator.is_main_process:
         out.mkdir(parents=True, exist_ok=True)
         config.save(out / "config.json")
     previous: Path | None = None
     try:
-        for epoch in range(start_epoch, config.epochs):
+        for epoch in range(state.epoch, config.epochs):
             # Per-epoch seeds: a resumed run draws the same noise and batches as an unbroken one.
             torch.manual_seed(config.seed + 1009 * epoch + accelerator.process_index)
             shuffle_generator.manual_seed(config.seed + epoch)
-            model.train()
-            sums = dict.fromkeys(METRICS, 0.0)
             started = time.perf_counter()
-            bar = tqdm(
-                train_loader,
-                desc=f"epoch {epoch + 1}/{config.epochs}",
-                disable=not show,
-                leave=False,
-            )
-            for batch in bar:
-                loss, metrics = model(batch)  # forward = compute_loss (DDP syncs through it)
-                if not math.isfinite(metrics["loss"]):
-                    raise TrainingDiverged(
-                        f"loss is {metrics['loss']} at epoch {epoch + 1}, step {step}: training "
-                        f"stopped; the last good checkpoint is {ckpt_dir / LAST} "
-                        "(lower lr, check the data for NaNs, then --resume)"
-                    )
-                optimizer.zero_grad(set_to_none=True)
-                accelerator.backward(loss)
-                optimizer.step()
-                scheduler.step()
-                ema.update(accelerator.unwrap_model(model))
-                step += 1
-                for key in METRICS:
-                    sums[key] += metrics[key]
-                bar.set_postfix(loss=f"{metrics['loss']:.4f}")
-            n = max(len(train_loader), 1)
-            row: dict[str, Any] = {"epoch": epoch + 1, "step": step}
-            row |= {f"train/{k}": v / n for k, v in sums.items()}
-            row["lr"] = scheduler.get_last_lr()[0]
+            means = _train_epoch(state, train_loader, accelerator, epoch, config, show, ckpt_dir)
+            state.epoch = epoch + 1
+            row: dict[str, Any] = {"epoch": epoch + 1, "step": state.step}
+            row |= {f"train/{k}": v for k, v in means.items()}
+            row["lr"] = state.scheduler.get_last_lr()[0]
             row["epoch_seconds"] = time.perf_counter() - started
             if accelerator.is_main_process:
                 if len(val_set) and (epoch + 1) % config.val_every == 0:
-                    val = validate(ema.model, val_loader, device)
+                    val = validate(state.ema.model, val_loader, device)
                     row |= {f"val/{k}": v for k, v in val.items()}
                 log.log(row)
                 periodic = (epoch + 1) % config.checkpoint_every == 0
                 path = save_checkpoint(
                     ckpt_dir,
                     f"epoch_{epoch + 1:04d}",
-                    accelerator.unwrap_model(model),
-                    ema.model,
+                    accelerator.unwrap_model(state.model),
+                    state.ema.model,
                     fingerprint,
-                    meta={"epoch": epoch, "step": step, "metrics": row},
-                    train_state={
-                        "optimizer": optimizer.state_dict(),
-                        "scheduler": scheduler.state_dict(),
-                        "step": step,
-                        "ema_step": ema.step,
-                    },
+                    meta={"epoch": epoch, "step": state.step, "metrics": row},
+                    train_state=state.resumable(),
                 )
                 if previous is not None:
                     shutil.rmtree(previous, ignore_errors=True)
