@@ -165,8 +165,36 @@ def test_probe_reads_damage_where_it_presses():
     points, _ = probe_points(env.world.geometry)
     near = np.linalg.norm(env.world.geometry.patch_positions - points[0], axis=1) < 0.006
     damage = np.where(near, 1.0, 0.0)
-    env.world.damage = DamageState(damage, damage.copy())
+    env.world.state.damage = DamageState(damage, damage.copy())
     k = env.probe().spring_constants
     assert k[0] < 0.7 * CAT.fruit("tomato").stiffness_n_per_mm
     assert k[2] == pytest.approx(CAT.fruit("tomato").stiffness_n_per_mm)
+    env.close()
+
+
+def test_a_restored_snapshot_replays_the_episode_exactly():
+    """The world's episode state is one value: after `restore` the same commands give the
+    same observations and damage again, sensor noise included."""
+    env, obs, info = squeeze_env("strawberry", "large", 16.0)
+    world = env.world
+    snapshot = world.snapshot()
+    rot = matrix_to_rot6d(TOP_DOWN)
+    closure = obs["pose"][9]
+    commands = [np.r_[info["grasp_point"], rot, closure + 0.01 * k] for k in range(1, 6)]
+
+    def replay() -> tuple[dict, np.ndarray]:
+        for command in commands:
+            obs, *_ = env.step(command)
+        return obs, world.state.damage.damage.copy()
+
+    first_obs, first_damage = replay()
+    assert first_damage.sum() > snapshot.damage.damage.sum()  # squeezing on did harm
+    world.restore(snapshot)
+    again_obs, again_damage = replay()
+    np.testing.assert_array_equal(again_damage, first_damage)
+    for key, value in first_obs.items():
+        np.testing.assert_array_equal(again_obs[key], value, err_msg=key)
+    env.reset(seed=1)  # another fruit
+    with pytest.raises(ValueError, match="another fruit"):
+        world.restore(snapshot)
     env.close()

@@ -131,7 +131,10 @@ class PickPlaceEnv(gym.Env):
         obs = {
             "wrist_rgb": self.world.render("wrist").copy(),
             **dict(zip(TACTILE_KEYS, frames, strict=True)),
-            **{k: ref.copy() for k, ref in zip(REFERENCE_KEYS, self.world.references, strict=True)},
+            **{
+                k: ref.copy()
+                for k, ref in zip(REFERENCE_KEYS, self.world.state.references, strict=True)
+            },
             "pose": self.world.pose(),
         }
         if self.privileged_state:
@@ -152,10 +155,10 @@ class PickPlaceEnv(gym.Env):
         )
         return {
             "is_success": bool(resting and not held),
-            "dropped": bool(w.dropped),
+            "dropped": bool(w.state.dropped),
             "held": held,
             "contact_force": np.array([r.force for r in readings]),
-            "max_contact_force": w.max_forces.copy(),
+            "max_contact_force": w.state.max_forces.copy(),
             "tactile_energy": np.array(tactile_energies(obs)),
             "bruise_fraction": w.bruised_fraction(),
             "fruit_position": position,
@@ -171,7 +174,7 @@ class PickPlaceEnv(gym.Env):
 
     def probe(self) -> ProbeResult:
         """Stiffness-probe the current fruit (paper Section IV-C)."""
-        return measure_stiffness(self.world.geometry, self.world.spec, self.world.damage)
+        return measure_stiffness(self.world.geometry, self.world.spec, self.world.state.damage)
 
     def close(self):
         self.world.close()

@@ -140,7 +140,10 @@ def _scan_model(world: FruitWorld, config: ScanConfig) -> mujoco.MjModel:
     )
     model = mj.compile()
     texture = paint_damage(
-        world.geometry, world.damage.damage, world.spec.bruise_rgb, world.spec.bruise_visibility
+        world.geometry,
+        world.state.damage.damage,
+        world.spec.bruise_rgb,
+        world.spec.bruise_visibility,
     )
     tex = model.texture("fruit_skin").id
     adr = model.tex_adr[tex]
@@ -217,7 +220,7 @@ def render_scan(world: FruitWorld, out: Path, config: ScanConfig, progress: bool
         seg_r.update_scene(data, camera)
         fruit = seg_r.render()[..., 0] == model.geom("fruit").id
         c2w = _camera_to_world(color.scene)
-        bruise = bruise_mask(depth, fruit, c2w, focal, world.damage, tree)
+        bruise = bruise_mask(depth, fruit, c2w, focal, world.state.damage, tree)
         name = f"{i:05d}"
         Image.fromarray(rgb).save(out / "images" / f"frame_{name}.png")
         Image.fromarray(fruit.astype(np.uint8) * 255).save(out / "masks" / f"fruit_{name}.png")

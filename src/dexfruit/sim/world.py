@@ -1,14 +1,16 @@
 """The fruit world: MuJoCo physics, fruit damage, DenseTact images and the wrist camera.
 
 `FruitWorld` owns one compiled scene (rebuilt whenever a new fruit instance is
-loaded) and advances it one control period at a time. What changes during an
-episode is plain data on it: the MuJoCo `data`, the fruit's `damage` state and
-the sensors' `references`; the gymnasium wrapper in `env.py` adds spaces,
-validation and episode bookkeeping on top.
+loaded) and advances it one control period at a time. Everything an episode changes is
+one `WorldState` (MuJoCo's model/data split, one level up): `snapshot()` copies it and
+`restore()` puts it back; `place` starts a new episode and keeps only the fruit's damage,
+which is how a handled fruit carries its bruises to its next grasp. The gymnasium
+wrapper in `env.py` adds spaces, validation and episode bookkeeping on top.
 """
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field, replace
 
 import mujoco
@@ -110,6 +112,44 @@ class ContactReading:
     point: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
+@dataclass
+class WorldState:
+    """What an episode changes, apart from the compiled scene."""
+
+    fruit: FruitInstance
+    """The fruit this state belongs to (the scene is built from it)."""
+    data: mujoco.MjData
+    """MuJoCo's state of the scene: bodies, jaw, wrist target, time."""
+    damage: dmg.DamageState
+    """The fruit's damage; the one part `place` keeps for the fruit's next episode."""
+    sensor_rngs: tuple[np.random.Generator, ...]
+    """Each DenseTact sensor's noise stream."""
+    references: tuple[np.ndarray, ...] = ()
+    """Each sensor's undeformed frame of this episode."""
+    pedestal_offset: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    wrist_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    pair_stiffness: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    """Fruit stiffness (N/mm) under each dome, from the damage there."""
+    max_forces: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    """Largest normal force (N) of each finger on the fruit this episode."""
+    dropped: bool = False
+    """The fruit touched the table off the goal."""
+
+    def copy(self) -> WorldState:
+        return WorldState(
+            self.fruit,
+            copy.copy(self.data),
+            dmg.DamageState(self.damage.damage.copy(), self.damage.softening.copy()),
+            tuple(copy.deepcopy(rng) for rng in self.sensor_rngs),
+            tuple(ref.copy() for ref in self.references),
+            self.pedestal_offset.copy(),
+            self.wrist_velocity.copy(),
+            self.pair_stiffness.copy(),
+            self.max_forces.copy(),
+            self.dropped,
+        )
+
+
 class FruitWorld:
     """MuJoCo scene + fruit damage + tactile and camera rendering, stepped at control rate."""
 
@@ -123,7 +163,7 @@ class FruitWorld:
             dome_radius=self.catalogue.sensor.dome_radius,
         )
         self.model: mujoco.MjModel | None = None
-        self.data: mujoco.MjData | None = None
+        self.state: WorldState | None = None
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
         self._texture_dirty: set[tuple[int, int]] = set()
 
@@ -133,11 +173,41 @@ class FruitWorld:
         spec = self.catalogue.fruit(kind)
         instance = sample_instance(spec, size, rng)
         self._install(spec, instance, generate_fruit(spec, instance))
-        self.damage = dmg.DamageState.fresh(len(self.geometry.patch_areas))
         self.sensors = tuple(
             DenseTactSensor(self.tactile, rng=int(rng.integers(2**31))) for _ in SENSORS
         )
+        self.state = WorldState(
+            instance,
+            mujoco.MjData(self.model),
+            dmg.DamageState.fresh(len(self.geometry.patch_areas)),
+            tuple(sensor.rng for sensor in self.sensors),
+        )
         return instance
+
+    @property
+    def data(self) -> mujoco.MjData:
+        """MuJoCo's data of the current episode (part of `state`)."""
+        return self.state.data
+
+    def snapshot(self) -> WorldState:
+        """A copy of everything the episode has changed, for `restore`."""
+        return self.state.copy()
+
+    def restore(self, snapshot: WorldState) -> None:
+        """Put the world back to ``snapshot`` of this fruit: stepping on from here repeats
+        what followed the snapshot, observations and damage alike."""
+        if snapshot.fruit != self.instance:
+            raise ValueError(
+                f"the snapshot is of another fruit ({snapshot.fruit}); this world holds "
+                f"{self.instance}"
+            )
+        self.state = snapshot.copy()
+        for sensor, rng in zip(self.sensors, self.state.sensor_rngs, strict=True):
+            sensor.rng = rng
+        self.model.body_pos[self.handles.pedestal_body, :2] = self.state.pedestal_offset
+        self._set_pair_solref()
+        mujoco.mj_forward(self.model, self.state.data)
+        self._painted_damage = np.full_like(self._painted_damage, np.inf)  # repaint
 
     def _install(self, spec: FruitSpec, instance: FruitInstance, geometry: FruitGeometry) -> None:
         for renderer in self._renderers.values():
@@ -145,7 +215,6 @@ class FruitWorld:
         self._renderers.clear()
         self.spec, self.instance, self.geometry = spec, instance, geometry
         self.model, self.handles = build_scene(self.catalogue, spec, instance, geometry)
-        self.data = mujoco.MjData(self.model)
         self.dt = self.model.opt.timestep
         self.substeps = max(1, round(1.0 / (self.config.control_hz * self.dt)))
         self._fruit_radius = float(np.linalg.norm(geometry.vertices, axis=1).max())
@@ -162,6 +231,7 @@ class FruitWorld:
         # Drawn only when asked for, so the default world's random stream is unchanged.
         offset = rng.uniform(-spread, spread, 2) if spread > 0 else np.zeros(2)
         m.body_pos[h.pedestal_body, :2] = offset
+        self.state.pedestal_offset = offset
         d.qpos[h.fruit_qpos : h.fruit_qpos + 2] = m.qpos0[h.fruit_qpos : h.fruit_qpos + 2] + offset
         start = START_POSITION.copy()
         start_rot = TOP_DOWN
@@ -177,16 +247,16 @@ class FruitWorld:
         d.qpos[hand_qpos + 3 : hand_qpos + 7] = quat
         d.mocap_pos[h.wrist_mocap] = start
         d.mocap_quat[h.wrist_mocap] = quat
-        self._wrist_velocity = np.zeros(3)
+        self.state.wrist_velocity = np.zeros(3)
         d.ctrl[h.jaw_actuator] = 0.0
         mujoco.mj_forward(m, d)
         for _ in range(int(0.4 / self.dt)):  # let the fruit settle into the cradle
             mujoco.mj_step(m, d)
         d.time = 0.0
         self._update_pair_stiffness()
-        self.references = tuple(s.reference_frame() for s in self.sensors)
-        self.dropped = False
-        self.max_forces = np.zeros(2)
+        self.state.references = tuple(s.reference_frame() for s in self.sensors)
+        self.state.dropped = False
+        self.state.max_forces = np.zeros(2)
 
     # ------------------------------------------------------------------ step --
     def step(self, position: np.ndarray, rotation: np.ndarray, gripper: float) -> None:
@@ -233,7 +303,7 @@ class FruitWorld:
                 self._apply_squeeze(damage_every * self.dt)
         self._update_pair_stiffness()
         if self._touches_table_off_goal():
-            self.dropped = True
+            self.state.dropped = True
 
     def _wrist_path(
         self, start: np.ndarray, target: np.ndarray, fractions: np.ndarray, period: float
@@ -247,7 +317,7 @@ class FruitWorld:
         c = self.config
         delta = target - start
         dist = float(np.linalg.norm(delta))
-        v_prev = self._wrist_velocity
+        v_prev = self.state.wrist_velocity
         speed = min(c.max_linear_speed, np.sqrt(2.0 * c.max_linear_accel * dist))
         v_goal = delta * (speed / dist) if dist > 1e-9 else np.zeros(3)
         dv = v_goal - v_prev
@@ -260,7 +330,7 @@ class FruitWorld:
         if np.linalg.norm(positions[-1] - start) >= dist:  # arrives within this period
             positions = start + np.minimum(fractions, 1.0)[:, None] * delta
             v_new = np.zeros(3)
-        self._wrist_velocity = v_new
+        self.state.wrist_velocity = v_new
         return positions
 
     def _fruit_frame(self) -> tuple[np.ndarray, np.ndarray]:
@@ -294,7 +364,7 @@ class FruitWorld:
         radius_eff = 1.0 / (1.0 / r_dome + 1.0 / r_fruit)
         readings = self.contact_readings()
         for side, reading in enumerate(readings):
-            self.max_forces[side] = max(self.max_forces[side], reading.force)
+            self.state.max_forces[side] = max(self.state.max_forces[side], reading.force)
             if reading.force <= 0.0:
                 continue
             # MuJoCo's contact point lies midway through the overlap, within a fraction of a
@@ -307,7 +377,7 @@ class FruitWorld:
                 modulus,
                 min_pressure=self.spec.plastic_pressure_kpa * 1e3,
             )
-            self.damage = dmg.apply_contact(self.damage, pressure, self.spec, dt)
+            self.state.damage = dmg.apply_contact(self.state.damage, pressure, self.spec, dt)
 
     def _project_to_surface(self, point: np.ndarray) -> np.ndarray:
         direction = point / max(np.linalg.norm(point), 1e-9)
@@ -325,15 +395,15 @@ class FruitWorld:
             if c.dist < -0.0015:  # not a new touch: already pressed in
                 continue
             point = self._project_to_surface(rot.T @ (c.pos - pos))
-            self.damage = dmg.apply_impact(
-                self.damage, self.geometry.patch_positions, point, speed, self.spec, radius
+            self.state.damage = dmg.apply_impact(
+                self.state.damage, self.geometry.patch_positions, point, speed, self.spec, radius
             )
 
     def _update_pair_stiffness(self) -> None:
         """Give each dome-fruit contact the fruit's current (damaged) stiffness there."""
-        m, d, h = self.model, self.data, self.handles
-        if not self.damage.softening.any():  # untouched tissue: the catalogue value
-            self.pair_stiffness = np.full(2, self.spec.stiffness_n_per_mm)
+        d, h = self.data, self.handles
+        if not self.state.damage.softening.any():  # untouched tissue: the catalogue value
+            self.state.pair_stiffness = np.full(2, self.spec.stiffness_n_per_mm)
         else:
             pos, rot = self._fruit_frame()
             points = [
@@ -343,10 +413,15 @@ class FruitWorld:
             weights = patch_neighbourhood_weights(
                 self.geometry, np.array(points), self.spec.damage_spread
             )
-            self.pair_stiffness = dmg.local_stiffness(self.damage, weights, self.spec)
+            self.state.pair_stiffness = dmg.local_stiffness(self.state.damage, weights, self.spec)
+        self._set_pair_solref()
+
+    def _set_pair_solref(self) -> None:
         gel = self.catalogue.sensor.gel_stiffness_n_per_mm
-        for pair, k_fruit in zip(h.pairs, self.pair_stiffness, strict=True):
-            m.pair_solref[pair] = pair_solref(series_stiffness(k_fruit, gel), self.instance.mass)
+        for pair, k_fruit in zip(self.handles.pairs, self.state.pair_stiffness, strict=True):
+            self.model.pair_solref[pair] = pair_solref(
+                series_stiffness(k_fruit, gel), self.instance.mass
+            )
 
     def _touches_table_off_goal(self) -> bool:
         d, h = self.data, self.handles
@@ -389,7 +464,7 @@ class FruitWorld:
         local = (points @ site_rot.T + origin - pos) @ rot
         rho = np.linalg.norm(local, axis=1)
         overlap = self.geometry.radius(local / rho[:, None]) - rho
-        k_fruit = self.pair_stiffness[side]
+        k_fruit = self.state.pair_stiffness[side]
         gel_share = k_fruit / (k_fruit + self.catalogue.sensor.gel_stiffness_n_per_mm)
         indentation = np.zeros((n, n))
         indentation[geometry.mask] = gel_share * np.clip(overlap, 0.0, None)
@@ -414,15 +489,16 @@ class FruitWorld:
     def _refresh_texture(self) -> None:
         if self.spec.bruise_visibility <= 0.0:
             return
-        if np.max(np.abs(self.damage.damage - self._painted_damage), initial=0.0) < 0.02:
+        damage = self.state.damage.damage
+        if np.max(np.abs(damage - self._painted_damage), initial=0.0) < 0.02:
             return
         texture = paint_damage(
-            self.geometry, self.damage.damage, self.spec.bruise_rgb, self.spec.bruise_visibility
+            self.geometry, damage, self.spec.bruise_rgb, self.spec.bruise_visibility
         )
         m, tex = self.model, self.handles.fruit_texture
         adr, size = m.tex_adr[tex], m.tex_width[tex] * m.tex_height[tex] * m.tex_nchannel[tex]
         m.tex_data[adr : adr + size] = texture.ravel()
-        self._painted_damage = self.damage.damage.copy()
+        self._painted_damage = damage.copy()
         self._texture_dirty.update(self._renderers)
 
     # -------------------------------------------------------------- probing --
@@ -440,7 +516,7 @@ class FruitWorld:
         return pos + rot @ np.array([0.0, 0.0, self._widest_z])
 
     def bruised_fraction(self) -> float:
-        return self.damage.bruised_fraction(self.geometry.patch_areas)
+        return self.state.damage.bruised_fraction(self.geometry.patch_areas)
 
     def close(self) -> None:
         for renderer in self._renderers.values():
