@@ -2,9 +2,9 @@
 
 A change to the world, the tactile synthesis or the preprocessing that breaks trained
 policies fails here, not in a user's evaluation. The shipped strawberry policies pick and
-place 65-67 of 72 held-out strawberries with one draw (their model cards); the bars sit
-at or just below what each did on the 6 medium fruit of seeds 1000-1005, and a policy broken
-by such a change lifts none.
+place 65-70 of 72 held-out strawberries with one draw, the tomato policy 44 of 48 tomatoes
+(their model cards); the bars sit at or just below what each did on the 6 medium fruit of
+seeds 1000-1005, and a policy broken by such a change lifts none.
 """
 
 from __future__ import annotations
@@ -21,38 +21,37 @@ MODELS = Path(__file__).resolve().parents[1] / "models"
 
 
 SHIPPED = {
-    "dexfruit": {"lifted": 5, "placed": 4},  # lifted 6, placed 5 of seeds 1000-1005
-    "touch": {"lifted": 5, "placed": 5},  # lifted 6, placed 6
-    "vision": {"lifted": 5, "placed": 5},  # lifted 6, placed 6
-    "vision_touch": {"lifted": 5, "placed": 5},  # lifted 6, placed 6
+    "strawberry/dexfruit": {"lifted": 5, "placed": 4},  # lifted 6, placed 5 of seeds 1000-1005
+    "strawberry/touch": {"lifted": 5, "placed": 5},  # lifted 6, placed 6
+    "strawberry/vision": {"lifted": 5, "placed": 5},  # lifted 6, placed 6
+    "strawberry/vision_touch": {"lifted": 5, "placed": 5},  # lifted 6, placed 6
+    "tomato/dexfruit": {"lifted": 4, "placed": 4},  # lifted 5, placed 5
 }
-"""Shipped strawberry variants and their bars on the 6 medium fruit of seeds 1000-1005."""
+"""Shipped models (fruit/variant) and their bars on the 6 medium fruit of seeds 1000-1005."""
 
 
-@pytest.mark.parametrize("variant", sorted(SHIPPED))
-def test_the_shipped_policy_loads_with_its_card_and_fingerprint(variant: str) -> None:
-    path = MODELS / "strawberry" / variant
-    policy = Policy.load(path, variant=variant)
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_the_shipped_policy_loads_with_its_card_and_fingerprint(name: str) -> None:
+    path = MODELS / name
+    policy = Policy.load(path, variant=path.name)
     assert policy.config.profile == "cpu" and policy.fingerprint is not None
     meta = json.loads((path / "meta.json").read_text())
     assert meta["fingerprint"]["n_episodes"] > 0
     assert "Measured" in (path / "README.md").read_text()
 
 
-@pytest.mark.parametrize("variant", sorted(SHIPPED))
-def test_the_shipped_strawberry_policy_still_lifts_and_places_fruit_with_one_draw(
-    variant: str,
-) -> None:
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_the_shipped_policy_still_lifts_and_places_fruit_with_one_draw(name: str) -> None:
     config = RolloutConfig(
-        fruit="strawberry",
+        fruit=name.split("/")[0],
         size="medium",
         episodes=6,
         seed=1000,
-        checkpoint=str(MODELS / "strawberry" / variant),
+        checkpoint=str(MODELS / name),
         samples=1,
     )
     report = run_rollouts(config, progress=False)
     lifted = sum(e["lifted"] for e in report["episodes"])
-    bars = SHIPPED[variant]
+    bars = SHIPPED[name]
     assert lifted >= bars["lifted"] and report["successes"] >= bars["placed"], report["episodes"]
     assert report["failures"]["missed grasp"] == 0
