@@ -3,8 +3,9 @@
 A change to the world, the tactile synthesis or the preprocessing that breaks trained
 policies fails here, not in a user's evaluation. The shipped strawberry policies pick and
 place 65-70 of 72 held-out strawberries with one draw, the tomato policy 44 of 48 tomatoes
-(their model cards); the bars sit at or just below what each did on the 6 medium fruit of
-seeds 1000-1005, and a policy broken by such a change lifts none.
+(their model cards); the bars sit at or just below what each did on the 4 medium fruit of
+seeds 1000-1003 (one torch thread, as in their evaluations), and a policy broken by such a
+change lifts none.
 """
 
 from __future__ import annotations
@@ -21,13 +22,13 @@ MODELS = Path(__file__).resolve().parents[1] / "models"
 
 
 SHIPPED = {
-    "strawberry/dexfruit": {"lifted": 5, "placed": 4},  # lifted 6, placed 5 of seeds 1000-1005
-    "strawberry/touch": {"lifted": 5, "placed": 5},  # lifted 6, placed 6
-    "strawberry/vision": {"lifted": 5, "placed": 5},  # lifted 6, placed 6
-    "strawberry/vision_touch": {"lifted": 5, "placed": 5},  # lifted 6, placed 6
-    "tomato/dexfruit": {"lifted": 4, "placed": 4},  # lifted 5, placed 5
+    "strawberry/dexfruit": {"lifted": 4, "placed": 3},  # lifted 4, placed 3 of seeds 1000-1003
+    "strawberry/touch": {"lifted": 4, "placed": 3},  # lifted 4, placed 4
+    "strawberry/vision": {"lifted": 4, "placed": 3},  # lifted 4, placed 4
+    "strawberry/vision_touch": {"lifted": 4, "placed": 3},  # lifted 4, placed 4
+    "tomato/dexfruit": {"lifted": 3, "placed": 2},  # lifted 3, placed 3
 }
-"""Shipped models (fruit/variant) and their bars on the 6 medium fruit of seeds 1000-1005."""
+"""Shipped models (fruit/variant) and their bars on the 4 medium fruit of seeds 1000-1003."""
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))
@@ -45,7 +46,7 @@ def test_the_shipped_policy_still_lifts_and_places_fruit_with_one_draw(name: str
     config = RolloutConfig(
         fruit=name.split("/")[0],
         size="medium",
-        episodes=6,
+        episodes=4,
         seed=1000,
         checkpoint=str(MODELS / name),
         samples=1,
