@@ -36,7 +36,8 @@ def test_two_processes_train_one_run(store_path: str, tmp_path: Path) -> None:  
         "from dexfruit.policy.train import train\n"
         f"config = tiny_config(epochs=2, **{SETTINGS!r})\n"
         f"last = train(config, {store_path!r}, {str(out)!r}, progress=False)\n"
-        "print('finished', last.name)\n"
+        # One write per process: print's separate writes of its parts interleaved.
+        "sys.stdout.write(f'finished {last.name}\\n')\n"
     )
     env = os.environ | {"OMP_NUM_THREADS": "1"}
     command = [sys.executable, "-m", "torch.distributed.run", "--standalone"]
