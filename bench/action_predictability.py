@@ -123,7 +123,8 @@ class RegressorPolicy:
 
 
 def closed_loop(policy: RegressorPolicy, episodes: int) -> None:
-    from dexfruit.evaluation.rollout import RolloutConfig, run_rollouts
+    from dexfruit.evaluation.config import RolloutConfig
+    from dexfruit.evaluation.rollout import run_rollouts
 
     total = 0
     print(f"\nclosed loop, {policy.execute} of each chunk's actions executed:")

@@ -30,7 +30,8 @@ from dexfruit.fruitsplat.evaluate import evaluate_views
 from dexfruit.fruitsplat.frames import load_image
 from dexfruit.fruitsplat.pipeline import RunConfig, holdout_split, quick_run_config, run
 from dexfruit.fruitsplat.ply import read_ply
-from dexfruit.sim.scan import ScanConfig, scan_fruit
+from dexfruit.sim.config import ScanConfig
+from dexfruit.sim.scan import scan_fruit
 
 
 def _mask(path: Path, size: tuple[int, int]) -> np.ndarray:
@@ -119,7 +120,7 @@ def main() -> None:
         scan = args.out / "scans" / condition
         grasps = args.grasps if condition == "damaged" else 0
         if not (scan / "ground_truth.json").exists():
-            scan_config = ScanConfig(frames=args.frames, size=args.image_size)
+            scan_config = ScanConfig(frames=args.frames, image_size=args.image_size)
             scan_fruit(args.fruit, args.size, args.seed, scan, grasps, scan_config, False)
         for poses in args.poses.split(","):
             run_dir = args.out / f"{condition}-{poses}"

@@ -19,8 +19,8 @@ import argparse
 from pathlib import Path
 
 import dexfruit  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
-from dexfruit.evaluation.protocol import EvaluateConfig, evaluate, format_failures, format_rate
-from dexfruit.evaluation.rollout import RolloutConfig
+from dexfruit.evaluation.config import EvaluateConfig, RolloutConfig
+from dexfruit.evaluation.protocol import evaluate, format_failures, format_rate
 from dexfruit.sim.catalogue import load_catalogue
 
 

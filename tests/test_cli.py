@@ -135,19 +135,15 @@ def test_a_bug_says_it_is_one(capsys, monkeypatch) -> None:
 @pytest.mark.parametrize(
     ("command", "config", "renamed"),
     [
-        ("rollout", "dexfruit.evaluation.rollout:RolloutConfig", {}),
-        (
-            "collect",
-            "dexfruit.sim.collect:CollectConfig",
-            {"gripper_pauses": "gripper_pause_rate", "early_close": "early_close_rate"},
-        ),
-        # scan's --size is the fruit's size class; its image side is ScanConfig.size
-        ("scan", "dexfruit.sim.scan:ScanConfig", {"size": "", "image_size": "size"}),
+        ("rollout", "dexfruit.evaluation.config:RolloutConfig", {}),
+        ("collect", "dexfruit.sim.config:CollectConfig", {}),
+        # scan's --size is the fruit's size class, not a ScanConfig field
+        ("scan", "dexfruit.sim.config:ScanConfig", {"size": ""}),
         # evaluate's options set its protocol and the rollouts it runs; its first seed is
         # the protocol's held-out seed (test_evaluate.py), not a rollout's
         (
             "evaluate",
-            "dexfruit.evaluation.protocol:EvaluateConfig dexfruit.evaluation.rollout:RolloutConfig",
+            "dexfruit.evaluation.config:EvaluateConfig dexfruit.evaluation.config:RolloutConfig",
             {"seed": ""},
         ),
     ],

@@ -114,7 +114,8 @@ def test_privileged_state_is_the_grasp_point_and_fruit_bottom_only_when_asked(en
 def test_start_spread_moves_pedestal_and_fruit_within_the_start_square():
     # The harder world: the fruit may stand anywhere near the start square's centre, so
     # only vision tells where to reach; the expert still picks it from where it is.
-    from dexfruit.evaluation.rollout import RolloutConfig, run_rollouts
+    from dexfruit.evaluation.config import RolloutConfig
+    from dexfruit.evaluation.rollout import run_rollouts
 
     spread = PickPlaceEnv(
         fruit="strawberry", size="medium", start_spread=0.03, image_size=32, tactile_size=32

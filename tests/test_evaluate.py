@@ -8,8 +8,9 @@ from pathlib import Path
 import pytest
 
 from dexfruit.cli import build_parser, main
-from dexfruit.evaluation.protocol import HELD_OUT_SEED, EvaluateConfig, plan
-from dexfruit.evaluation.rollout import RolloutConfig, run_rollouts
+from dexfruit.evaluation.config import HELD_OUT_SEED, EvaluateConfig, RolloutConfig
+from dexfruit.evaluation.protocol import plan
+from dexfruit.evaluation.rollout import run_rollouts
 
 SMALL = ["--image-size", "32", "--tactile-size", "32", "--no-progress"]
 

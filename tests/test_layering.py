@@ -96,3 +96,20 @@ def test_no_import_circle_even_inside_functions() -> None:
 
     for module in sorted(graph):
         visit(module, [])
+
+
+HELP_STAYS_LIGHT = """
+import sys
+from dexfruit.cli import build_parser
+build_parser()
+print(",".join(sorted(m for m in ("torch", "mujoco", "zarr", "cv2") if m in sys.modules)))
+"""
+
+
+def test_the_command_line_is_built_without_the_heavy_libraries() -> None:
+    """The options are made from the config dataclasses (`dexfruit.options`), so the
+    modules that hold them must not load torch, MuJoCo or zarr: `dexfruit --help` and a
+    typo in an option answer at once."""
+    done = subprocess.run([sys.executable, "-c", HELP_STAYS_LIGHT], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "", f"building the parser imports {done.stdout.strip()}"

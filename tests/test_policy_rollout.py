@@ -7,10 +7,12 @@ import torch
 from test_policy import tiny_config as policy_tiny_config
 
 from dexfruit.cli import main
-from dexfruit.evaluation.rollout import RolloutConfig, run_rollouts
+from dexfruit.evaluation.config import RolloutConfig
+from dexfruit.evaluation.rollout import run_rollouts
 from dexfruit.policy.checkpoint import CheckpointError
 from dexfruit.policy.train import train
-from dexfruit.sim.collect import CollectConfig, collect
+from dexfruit.sim.collect import collect
+from dexfruit.sim.config import CollectConfig
 
 
 def tiny_config(**overrides):

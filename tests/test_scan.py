@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from dexfruit.sim.scan import ScanConfig, scan_fruit
+from dexfruit.sim.config import ScanConfig
+from dexfruit.sim.scan import scan_fruit
 
-SMALL = ScanConfig(frames=12, size=96)
+SMALL = ScanConfig(frames=12, image_size=96)
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from dexfruit.evaluation.rollout import RolloutConfig, run_rollouts
+from dexfruit.evaluation.config import RolloutConfig
+from dexfruit.evaluation.rollout import run_rollouts
 from dexfruit.policy import Policy
 
 MODELS = Path(__file__).resolve().parents[1] / "models"

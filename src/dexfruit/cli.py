@@ -10,6 +10,9 @@ from pathlib import Path
 
 from dexfruit import __version__, use_passive_openmp_waiting
 from dexfruit.console import run_command
+from dexfruit.evaluation.config import HELD_OUT_SEED, EvaluateConfig, RolloutConfig
+from dexfruit.options import add_field, add_fields, fields_from_args
+from dexfruit.sim.config import START_SPREAD_MAX, CollectConfig, ScanConfig, WorldConfig
 from dexfruit.tactile import GAIN
 
 FRUITS = ("strawberry", "tomato", "blackberry")
@@ -19,12 +22,7 @@ SIZES = ("small", "medium", "large")
 def _rollout(args: argparse.Namespace) -> int:
     from dexfruit.evaluation.rollout import run_rollouts
 
-    config = replace(
-        _rollout_config(args),
-        size=args.size,
-        episodes=args.episodes,
-        same_fruit=args.same_fruit,
-    )
+    config = RolloutConfig(**fields_from_args(RolloutConfig, args))
     report = run_rollouts(config, video_path=args.video, progress=not args.no_progress)
     if not args.episodes_detail:
         report.pop("episodes")
@@ -35,42 +33,11 @@ def _rollout(args: argparse.Namespace) -> int:
     return 0
 
 
-def _rollout_config(args: argparse.Namespace):
-    """The method, fruit, first seed and world options shared by `rollout` and `evaluate`."""
-    from dexfruit.evaluation.rollout import RolloutConfig
-
-    return RolloutConfig(
-        controller=args.controller or RolloutConfig.controller,
-        fruit=args.fruit,
-        seed=args.seed,
-        image_size=args.image_size,
-        tactile_size=args.tactile_size,
-        max_steps=args.max_steps,
-        start_spread=args.start_spread,
-        tactile_config=args.tactile_config,
-        checkpoint=args.checkpoint,
-        latency_steps=args.latency_steps,
-        samples=args.samples,
-        device=args.device,
-    )
-
-
 def _evaluate(args: argparse.Namespace) -> int:
-    from dexfruit.evaluation.protocol import (
-        EvaluateConfig,
-        evaluate,
-        format_failures,
-        format_rate,
-        format_regrasp,
-    )
+    from dexfruit.evaluation.protocol import evaluate, format_failures, format_rate, format_regrasp
 
-    config = EvaluateConfig(
-        rollout=_rollout_config(args),
-        sizes=tuple(args.sizes or ()),
-        fresh=args.fresh,
-        trials=args.trials,
-        stiffness=args.stiffness,
-    )
+    rollout = replace(EVALUATION_ROLLOUT, **fields_from_args(RolloutConfig, args))
+    config = EvaluateConfig(rollout=rollout, **fields_from_args(EvaluateConfig, args))
     summary = evaluate(
         config, args.out, jobs=args.jobs, clips=args.clips, progress=not args.no_progress
     )
@@ -242,9 +209,9 @@ def _snapshot(args: argparse.Namespace) -> int:
 
 
 def _scan(args: argparse.Namespace) -> int:
-    from dexfruit.sim.scan import ScanConfig, scan_fruit
+    from dexfruit.sim.scan import scan_fruit
 
-    config = ScanConfig(frames=args.frames, size=args.image_size)
+    config = ScanConfig(**fields_from_args(ScanConfig, args))
     truth = scan_fruit(args.fruit, args.size, args.seed, Path(args.out), args.grasps, config)
     print(
         f"{args.frames} frames of a {truth['fruit']['kind']} ({truth['fruit']['size']}) with "
@@ -271,24 +238,9 @@ def _export_policy(args: argparse.Namespace) -> int:
 
 
 def _collect(args: argparse.Namespace) -> int:
-    from dexfruit.sim.collect import CollectConfig, collect
+    from dexfruit.sim.collect import collect
 
-    config = CollectConfig(
-        fruit=args.fruit,
-        sizes=tuple(args.size or ()),
-        episodes=args.episodes,
-        seed=args.seed,
-        image_size=args.image_size,
-        tactile_size=args.tactile_size,
-        keep_failed=args.keep_failed,
-        action_noise=args.action_noise,
-        gripper_noise=args.gripper_noise,
-        gripper_pause_rate=args.gripper_pauses,
-        early_close_rate=args.early_close,
-        **({} if args.speed_spread is None else {"speed_spread": args.speed_spread}),
-        start_spread=args.start_spread,
-        tactile_config=args.tactile_config,
-    )
+    config = CollectConfig(**fields_from_args(CollectConfig, args))
     summary = collect(config, args.out, progress=not args.no_progress)
     if args.json:
         print(json.dumps(summary, indent=2))
@@ -345,72 +297,48 @@ def _data(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_method_options(p: argparse.ArgumentParser, one_required: bool = False) -> None:
+EVALUATION_ROLLOUT = RolloutConfig(seed=HELD_OUT_SEED)
+"""`dexfruit evaluate`'s rollout defaults: trials start at the held-out seeds."""
+
+
+def _add_method_options(
+    p: argparse.ArgumentParser, config: RolloutConfig, one_required: bool = False
+) -> None:
     """Which controller or trained policy runs, and how the policy runs (`RolloutConfig`);
     with ``one_required`` the user must name one of the two."""
     method = p.add_mutually_exclusive_group(required=True) if one_required else p
-    method.add_argument(
-        "--controller",
+    add_field(
+        method,
+        config,
+        "controller",
         choices=("scripted", "scripted-fixed", "expert"),
-        default=None if one_required else "scripted",
-        help="scripted: close until tactile contact, squeeze just enough; "
-        "scripted-fixed: close to one average-fruit width; expert: the scripted grasp with "
-        "a person's variability, the demonstrator of `dexfruit collect` (the paper's "
-        "teleoperated reference) (default: %(default)s)",
+        **({"default": None} if one_required else {}),
     )
-    method.add_argument(
-        "--checkpoint",
-        metavar="RUN_DIR",
-        help="run a trained policy (a `dexfruit train` run directory, a checkpoint or a "
-        "shipped model such as models/strawberry/dexfruit) instead of a scripted controller",
-    )
-    p.add_argument(
-        "--latency-steps",
-        type=int,
-        default=0,
-        help="with --checkpoint: drop this many actions at the start of each chunk "
-        "(the paper's execution-latency rule)",
-    )
-    p.add_argument(
-        "--samples",
-        type=int,
-        default=1,
-        metavar="K",
-        help="with --checkpoint: draw K action chunks per prediction and execute their "
-        "element-wise median (robust to single draws that stray; default: %(default)s)",
-    )
-    p.add_argument(
-        "--device",
-        default="cpu",
-        help="with --checkpoint: torch device for the policy, e.g. cuda or cuda:1 "
-        "(default: %(default)s)",
-    )
+    add_field(method, config, "checkpoint", metavar="RUN_DIR")
+    add_field(p, config, "latency_steps")
+    add_field(p, config, "samples", metavar="K")
+    add_field(p, config, "device")
 
 
-def _add_episode_options(p: argparse.ArgumentParser) -> None:
-    """Image sizes, step limit and world options of every episode (`RolloutConfig`)."""
-    p.add_argument("--image-size", type=int, default=96, help="wrist image side (px)")
-    p.add_argument("--tactile-size", type=int, default=96, help="DenseTact image side (px)")
-    p.add_argument("--max-steps", type=int, default=200, help="step limit per episode (10 Hz)")
-    _add_world_options(p)
-
-
-def _add_world_options(p: argparse.ArgumentParser) -> None:
-    """`--start-spread` and `--tactile-config` of `collect` and `rollout` (`WorldConfig`)."""
-    p.add_argument(
-        "--start-spread",
-        type=float,
-        default=0.0,
+def _add_episode_options(p: argparse.ArgumentParser, config: RolloutConfig | CollectConfig) -> None:
+    """Image sizes, step limit and world options of every episode."""
+    add_fields(p, config, ("image_size", "tactile_size"), doc_from=WorldConfig)
+    add_field(p, config, "max_steps")
+    add_field(
+        p,
+        config,
+        "start_spread",
+        doc_from=WorldConfig,
         metavar="METRES",
-        help="place the pedestal and fruit anywhere within this half-width of the start "
-        "square's centre at each reset (e.g. 0.03; at most 0.035): a world where only vision "
-        "tells where the fruit is (default: %(default)s, the paper's fixed place)",
+        note=f"At most {START_SPREAD_MAX}.",
     )
-    p.add_argument(
-        "--tactile-config",
+    add_field(
+        p,
+        config,
+        "tactile_config",
+        doc_from=WorldConfig,
         metavar="FILE",
-        help="DenseTact appearance file (TOML) from `dexfruit tactile calibrate`, to simulate "
-        "your own sensor (default: the built-in synthesis, tuned to a real DenseTact 2.0)",
+        note="Use it to simulate your own sensor.",
     )
 
 
@@ -430,24 +358,13 @@ def build_parser() -> argparse.ArgumentParser:
         "paper's metrics: success rate, drop rate, true bruised surface % and % stiffness "
         "kept (stiffness probe after vs before).",
     )
-    _add_method_options(p)
-    p.add_argument("--fruit", choices=FRUITS, default="strawberry")
-    p.add_argument(
-        "--size",
-        choices=SIZES,
-        default="medium",
-        help="size class (tomatoes have only small and medium)",
-    )
-    p.add_argument("--episodes", type=int, default=10)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument(
-        "--same-fruit",
-        action="store_true",
-        help="regrasp one fruit instance in every episode, carrying its damage "
-        "(the paper's protocol)",
-    )
+    rollout = RolloutConfig()
+    _add_method_options(p, rollout)
+    add_field(p, rollout, "fruit", choices=FRUITS)
+    add_field(p, rollout, "size", choices=SIZES)
+    add_fields(p, rollout, ("episodes", "seed", "same_fruit"))
     p.add_argument("--video", metavar="PATH", help="write the first episodes as .gif or .mp4")
-    _add_episode_options(p)
+    _add_episode_options(p, rollout)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(
         "--episodes-detail", action="store_true", help="include per-episode records in the output"
@@ -467,41 +384,17 @@ def build_parser() -> argparse.ArgumentParser:
         "trials finish (re-running the same command resumes), the summary to "
         "OUT/summary.json.",
     )
-    _add_method_options(p, one_required=True)
-    p.add_argument("--fruit", choices=FRUITS, required=True)
-    p.add_argument(
-        "--sizes",
-        nargs="+",
-        choices=SIZES,
-        help="size classes to evaluate (default: all of the fruit's; tomatoes have small "
-        "and medium)",
-    )
-    p.add_argument(
-        "--fresh",
-        type=int,
-        default=24,
-        metavar="N",
-        help="independent fresh-fruit trials per size class, for the success rate "
-        "(default: %(default)s)",
-    )
-    p.add_argument(
-        "--trials",
-        type=int,
-        metavar="N",
-        help="grasps of the same fruit per size class, for bruise and stiffness (default: the "
-        "paper's 25 per strawberry, 50 per tomato, 20 per blackberry; 0 skips them)",
-    )
-    p.add_argument(
-        "--stiffness",
-        action=argparse.BooleanOptionalAction,
-        help="report %% stiffness kept (default: as the paper, not for blackberries)",
-    )
-    p.add_argument(
-        "--seed",
-        type=int,
-        default=1000,
-        help="first trial seed; fresh trials use seed, seed+1, ..., the regrasp fruit "
-        "seed+FRESH (default: %(default)s: no shipped policy's demos used seeds 1000-1999)",
+    _add_method_options(p, EVALUATION_ROLLOUT, one_required=True)
+    add_field(p, EVALUATION_ROLLOUT, "fruit", choices=FRUITS, required=True)
+    add_field(p, EvaluateConfig, "sizes", choices=SIZES)
+    add_fields(p, EvaluateConfig, ("fresh", "trials"), metavar="N")
+    add_field(p, EvaluateConfig, "stiffness")
+    add_field(
+        p,
+        EVALUATION_ROLLOUT,
+        "seed",
+        note="Fresh trials use seed, seed+1, ..., the regrasp fruit seed+FRESH; no shipped "
+        f"policy's demos used seeds {HELD_OUT_SEED}-{HELD_OUT_SEED + 999}.",
     )
     p.add_argument("--out", required=True, help="folder for config, records and summary")
     p.add_argument("--jobs", type=int, default=1, help="trials run at a time in separate processes")
@@ -513,7 +406,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="episodes filmed per size class into OUT/clips/ (wrist and tactile views; "
         "default: %(default)s)",
     )
-    _add_episode_options(p)
+    _add_episode_options(p, EVALUATION_ROLLOUT)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=_evaluate)
@@ -664,66 +557,29 @@ def build_parser() -> argparse.ArgumentParser:
         "a crash-safe zarr episode store. Only successful demos are kept unless "
         "--keep-failed. Re-running with the same --out resumes.",
     )
-    p.add_argument("--fruit", choices=FRUITS, required=True)
-    p.add_argument(
+    collect = CollectConfig()
+    add_field(p, collect, "fruit", choices=FRUITS, required=True)
+    add_field(
+        p,
+        collect,
+        "sizes",
         "--size",
         choices=SIZES,
         action="append",
-        help="size class to include (repeatable; default: all of the fruit's)",
+        nargs=None,
+        default=None,
+        note="Repeat the option for several classes.",
     )
-    p.add_argument("--episodes", type=int, default=150, help="episodes to keep")
-    p.add_argument("--seed", type=int, default=0)
+    add_field(p, collect, "episodes")
+    add_field(p, collect, "seed")
     p.add_argument("--out", required=True, help="store path, e.g. data/strawberry.zarr")
-    p.add_argument("--image-size", type=int, default=96, help="wrist image side (px)")
-    p.add_argument("--tactile-size", type=int, default=96, help="DenseTact image side (px)")
-    p.add_argument(
-        "--keep-failed",
-        action="store_true",
-        help="also keep failed demos (flagged in meta/episode_success)",
-    )
-    p.add_argument(
-        "--action-noise",
-        type=float,
-        default=0.0,
-        metavar="METRES",
-        help="DART: push the executed wrist position off the expert's path by smooth noise "
-        "of this std (e.g. 0.004) and record the expert's corrections; teaches a cloned "
-        "policy to recover from its own drift (default: %(default)s, plain demos)",
-    )
-    p.add_argument(
-        "--speed-spread",
-        type=float,
-        metavar="M_PER_S",
-        help="draw the expert's wrist speed per episode within this much of its default "
-        "(0: one speed; default: CollectConfig.speed_spread)",
-    )
-    p.add_argument(
-        "--gripper-noise",
-        type=float,
-        default=0.0,
-        metavar="CLOSURE",
-        help="DART for the jaw: smooth noise of this std (closure units, 1 = closed; e.g. "
-        "0.03) on the executed jaw command while nothing touches (default: %(default)s)",
-    )
-    p.add_argument(
-        "--gripper-pauses",
-        type=float,
-        default=0.0,
-        metavar="RATE",
-        help="chance per step (e.g. 0.1) that the executed jaw stalls for 1-4 steps while "
-        "nothing touches, so demos show a jaw left short of the fruit and the expert "
-        "closing on from there (default: %(default)s)",
-    )
-    p.add_argument(
-        "--early-close",
-        type=float,
-        default=0.0,
-        metavar="SHARE",
-        help="share of episodes (e.g. 0.3) whose executed jaw closes part-way during the "
-        "descent while the recorded action stays open, so demos show how to recover from "
-        "closing too soon above the fruit (default: %(default)s)",
-    )
-    _add_world_options(p)
+    add_field(p, collect, "keep_failed")
+    add_field(p, collect, "action_noise", metavar="METRES")
+    add_field(p, collect, "speed_spread", metavar="M_PER_S")
+    add_field(p, collect, "gripper_noise", metavar="CLOSURE")
+    add_field(p, collect, "gripper_pause_rate", "--gripper-pauses", metavar="RATE")
+    add_field(p, collect, "early_close_rate", "--early-close", metavar="SHARE")
+    _add_episode_options(p, collect)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_collect)
@@ -785,8 +641,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=0,
         help="damaging grasps (6 mm per finger past contact) before the scan",
     )
-    p.add_argument("--frames", type=int, default=120, help="frames over the orbit (60-200)")
-    p.add_argument("--image-size", type=int, default=256, help="frame side (px)")
+    add_field(p, ScanConfig, "frames")
+    add_field(p, ScanConfig, "image_size")
     p.add_argument("--out", required=True, help="output directory")
     p.set_defaults(func=_scan)
 

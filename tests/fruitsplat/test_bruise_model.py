@@ -31,7 +31,8 @@ from dexfruit.fruitsplat.masks import (
     YoloBruiseMasker,
     make_bruise_masker,
 )
-from dexfruit.sim.scan import ScanConfig, scan_fruit
+from dexfruit.sim.config import ScanConfig
+from dexfruit.sim.scan import scan_fruit
 
 _NETWORK: list[tuple] = []
 _WATCHING: list[bool] = []  # [] = hook not installed yet; then [on?]
@@ -54,7 +55,7 @@ def _watch_network(on: bool) -> None:
 @pytest.fixture(scope="module")
 def scans(tmp_path_factory):
     root = tmp_path_factory.mktemp("scans")
-    config = ScanConfig(frames=10, size=64)
+    config = ScanConfig(frames=10, image_size=64)
     scan_fruit("strawberry", "large", 4, root / "damaged", grasps=3, config=config, progress=False)
     scan_fruit("strawberry", "large", 5, root / "fresh", config=config, progress=False)
     return root

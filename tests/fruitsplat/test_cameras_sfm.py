@@ -11,7 +11,8 @@ from PIL import Image
 from dexfruit.fruitsplat.cameras import Camera, read_transforms, write_transforms
 from dexfruit.fruitsplat.errors import FruitSplatError
 from dexfruit.fruitsplat.sfm import WINDOW, _write_circular_pairs, estimate_poses
-from dexfruit.sim.scan import ScanConfig, scan_fruit
+from dexfruit.sim.config import ScanConfig
+from dexfruit.sim.scan import scan_fruit
 
 log = logging.getLogger(__name__)
 
@@ -21,7 +22,7 @@ def scan(tmp_path_factory):
     """60 frames (6 degrees apart: SfM needs the overlap) at 96 px."""
     out = tmp_path_factory.mktemp("scan")
     truth = scan_fruit(
-        "strawberry", "large", 4, out, config=ScanConfig(frames=60, size=96), progress=False
+        "strawberry", "large", 4, out, config=ScanConfig(frames=60, image_size=96), progress=False
     )
     return out, truth
 

@@ -9,7 +9,8 @@ import pytest
 
 from dexfruit.fruitsplat.cli import main
 from dexfruit.fruitsplat.ply import read_ply
-from dexfruit.sim.scan import ScanConfig, scan_fruit
+from dexfruit.sim.config import ScanConfig
+from dexfruit.sim.scan import scan_fruit
 
 REPORT_KEYS = {"bruise_pct", "bruise_pct_area", "n_gaussians", "psnr"}
 

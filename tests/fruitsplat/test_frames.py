@@ -7,14 +7,15 @@ from PIL import Image
 
 from dexfruit.fruitsplat.errors import FruitSplatError
 from dexfruit.fruitsplat.frames import extract_frames, load_image, sharpness
-from dexfruit.sim.scan import ScanConfig, scan_fruit
+from dexfruit.sim.config import ScanConfig
+from dexfruit.sim.scan import scan_fruit
 
 
 @pytest.fixture(scope="module")
 def scan(tmp_path_factory):
     out = tmp_path_factory.mktemp("scan")
     scan_fruit(
-        "strawberry", "medium", 1, out, config=ScanConfig(frames=24, size=64), progress=False
+        "strawberry", "medium", 1, out, config=ScanConfig(frames=24, image_size=64), progress=False
     )
     return out
 

@@ -16,7 +16,8 @@ from dexfruit.fruitsplat.masks import (
     make_bruise_masker,
     make_fruit_masker,
 )
-from dexfruit.sim.scan import ScanConfig, scan_fruit
+from dexfruit.sim.config import ScanConfig
+from dexfruit.sim.scan import scan_fruit
 
 log = logging.getLogger(__name__)
 
@@ -27,10 +28,10 @@ def scans(tmp_path_factory):
     and a fresh tomato and blackberry (other colours, 96 px)."""
     root = tmp_path_factory.mktemp("scans")
     specs = {
-        "fresh": ("strawberry", "large", 0, ScanConfig(frames=8, size=160)),
-        "damaged": ("strawberry", "large", 3, ScanConfig(frames=8, size=160)),
-        "tomato": ("tomato", "medium", 0, ScanConfig(frames=4, size=96)),
-        "blackberry": ("blackberry", "medium", 0, ScanConfig(frames=4, size=96)),
+        "fresh": ("strawberry", "large", 0, ScanConfig(frames=8, image_size=160)),
+        "damaged": ("strawberry", "large", 3, ScanConfig(frames=8, image_size=160)),
+        "tomato": ("tomato", "medium", 0, ScanConfig(frames=4, image_size=96)),
+        "blackberry": ("blackberry", "medium", 0, ScanConfig(frames=4, image_size=96)),
     }
     for name, (fruit, size, grasps, config) in specs.items():
         scan_fruit(fruit, size, 4, root / name, grasps=grasps, config=config, progress=False)

@@ -27,7 +27,8 @@ from dexfruit.fruitsplat.train import (
     scene_frame,
     train_splat,
 )
-from dexfruit.sim.scan import ScanConfig, scan_fruit
+from dexfruit.sim.config import ScanConfig
+from dexfruit.sim.scan import scan_fruit
 
 
 def _mask(path: Path) -> np.ndarray:
@@ -37,7 +38,7 @@ def _mask(path: Path) -> np.ndarray:
 @pytest.fixture(scope="module")
 def scan_views(tmp_path_factory: pytest.TempPathFactory) -> list[View]:
     out = tmp_path_factory.mktemp("scan")
-    scan_fruit("strawberry", "large", 3, out, 6, ScanConfig(frames=16, size=64), False)
+    scan_fruit("strawberry", "large", 3, out, 6, ScanConfig(frames=16, image_size=64), False)
     views = []
     for cam in read_transforms(out / "transforms.json"):
         stem = cam.name.removeprefix("frame_")

@@ -17,70 +17,20 @@ import json
 import os
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
 from dexfruit import __version__
-from dexfruit.evaluation.rollout import FAILURES, RolloutConfig, run_rollouts, success_interval
+from dexfruit.evaluation.config import EvaluateConfig, RolloutConfig
+from dexfruit.evaluation.rollout import FAILURES, run_rollouts, success_interval
 from dexfruit.files import atomic_output, claim_folder
 from dexfruit.machine import cpu_name
-from dexfruit.sim.catalogue import load_catalogue
 
-PAPER_TRIALS = {"strawberry": 25, "tomato": 50, "blackberry": 20}
-"""Grasps of the same fruit per method and size class in the paper's Table I."""
-PAPER_STIFFNESS = {"strawberry": True, "tomato": True, "blackberry": False}
-"""Whether the paper reports % stiffness for the kind (not for blackberries)."""
-HELD_OUT_SEED = 1000
-"""First trial seed by default: no shipped policy's demonstrations used seeds 1000-1999."""
 FRESH_PER_UNIT = 4
 """Fresh trials per unit of work: what a crash can cost, and what `jobs` share out."""
-
-
-@dataclass(frozen=True)
-class EvaluateConfig:
-    """What one evaluation measures; saved beside its records as ``config.json``."""
-
-    rollout: RolloutConfig = field(default_factory=lambda: RolloutConfig(seed=HELD_OUT_SEED))
-    """The method (controller or checkpoint), fruit kind, world and first seed; the protocol
-    sets size, seed, episodes and same_fruit per unit."""
-    sizes: tuple[str, ...] = ()
-    """Size classes to evaluate; () = all of the kind's."""
-    fresh: int = 24
-    """Independent fresh-fruit trials per size class (seeds seed, seed + 1, ...)."""
-    trials: int | None = None
-    """Grasps of one fruit per size class (seed: seed + fresh); None = the paper's count."""
-    stiffness: bool | None = None
-    """Report % stiffness; None = as the paper does for the kind."""
-
-    def __post_init__(self) -> None:
-        kinds = load_catalogue().fruits
-        fruit = self.rollout.fruit
-        if fruit not in kinds:
-            raise ValueError(f"unknown fruit {fruit!r}; choose from {sorted(kinds)}")
-        sizes = tuple(self.sizes) or tuple(kinds[fruit].sizes)
-        unknown = [s for s in sizes if s not in kinds[fruit].sizes]
-        if unknown:
-            raise ValueError(
-                f"{fruit} has no size {unknown[0]!r}; its sizes are {list(kinds[fruit].sizes)}"
-            )
-        object.__setattr__(self, "sizes", sizes)
-        if self.trials is None:
-            if fruit not in PAPER_TRIALS:
-                raise ValueError(f"the paper has no regrasp count for {fruit}; give trials")
-            object.__setattr__(self, "trials", PAPER_TRIALS[fruit])
-        if self.stiffness is None:
-            object.__setattr__(self, "stiffness", PAPER_STIFFNESS.get(fruit, True))
-        if self.fresh < 0 or self.trials < 0 or self.fresh + self.trials == 0:
-            raise ValueError(
-                f"need fresh >= 0 and trials >= 0, not both 0 (got {self.fresh}, {self.trials})"
-            )
-
-    @property
-    def method(self) -> str:
-        return self.rollout.checkpoint or self.rollout.controller
 
 
 @dataclass(frozen=True)

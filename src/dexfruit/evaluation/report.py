@@ -18,12 +18,8 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-from dexfruit.evaluation.protocol import (
-    PAPER_TRIALS,
-    format_failures,
-    format_rate,
-    format_regrasp,
-)
+from dexfruit.evaluation.config import PAPER_TRIALS
+from dexfruit.evaluation.protocol import format_failures, format_rate, format_regrasp
 from dexfruit.files import atomic_output
 
 PAPER_TABLE_I = {

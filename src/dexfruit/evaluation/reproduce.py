@@ -30,9 +30,10 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from dexfruit.evaluation.protocol import HELD_OUT_SEED, EvaluateConfig, evaluate, plan
+from dexfruit.evaluation.config import HELD_OUT_SEED, EvaluateConfig, RolloutConfig
+from dexfruit.evaluation.protocol import evaluate, plan
 from dexfruit.evaluation.report import build_report
-from dexfruit.evaluation.rollout import RolloutConfig, run_rollouts
+from dexfruit.evaluation.rollout import run_rollouts
 from dexfruit.files import atomic_output, claim_folder
 from dexfruit.fruitsplat.pipeline import quick_run_config
 from dexfruit.fruitsplat.pipeline import run as fruitsplat_run
@@ -40,8 +41,9 @@ from dexfruit.fruitsplat.report import compare_runs
 from dexfruit.fruitsplat.train import quick_config as splat_quick_config
 from dexfruit.policy.checkpoint import LAST, CheckpointError, read_meta, resolve_checkpoint
 from dexfruit.policy.config import make_config
-from dexfruit.sim.collect import CollectConfig, collect
-from dexfruit.sim.scan import ScanConfig, scan_world
+from dexfruit.sim.collect import collect
+from dexfruit.sim.config import CollectConfig, ScanConfig
+from dexfruit.sim.scan import scan_world
 
 SHIPPED_MODELS = Path(__file__).resolve().parents[3] / "models"
 """The repository's ``models/`` folder (`dexfruit export-policy` writes what ships there)."""
@@ -203,7 +205,7 @@ def _scan_handled_fruit(
         return before, after, unit.episodes
     for stale in (before, after):
         shutil.rmtree(stale, ignore_errors=True)  # an interrupted replay starts over
-    config = ScanConfig(frames=profile.scan_frames, size=profile.scan_image_size)
+    config = ScanConfig(frames=profile.scan_frames, image_size=profile.scan_image_size)
 
     def scan(world, episodes_done: int) -> None:
         scan_world(world, before if episodes_done == 0 else after, config, progress)

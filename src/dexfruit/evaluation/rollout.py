@@ -13,44 +13,21 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 from scipy.stats import binomtest
 from tqdm import tqdm
 
+from dexfruit.evaluation.config import RolloutConfig
+from dexfruit.sim.config import WorldConfig
 from dexfruit.sim.controllers import CONTROLLERS
 from dexfruit.sim.env import PickPlaceEnv
 from dexfruit.sim.probe import stiffness_pct
-from dexfruit.sim.world import FruitWorld, WorldConfig
+from dexfruit.sim.world import FruitWorld
 from dexfruit.tactile import TACTILE_KEYS
 from dexfruit.video import check_video_path, sensor_mosaic, write_video
-
-
-@dataclass(frozen=True)
-class RolloutConfig:
-    controller: str = "scripted"
-    fruit: str = "strawberry"
-    size: str = "medium"
-    episodes: int = 10
-    seed: int = 0
-    same_fruit: bool = False
-    image_size: int = 96
-    tactile_size: int = 96
-    max_steps: int = 200
-    start_spread: float = 0.0
-    """Half-width (m) of where each reset places the pedestal and fruit (`WorldConfig`)."""
-    tactile_config: str | None = None
-    """DenseTact appearance file (`WorldConfig.tactile_config`); None = the default."""
-    checkpoint: str | None = None
-    """A trained policy's run directory or checkpoint; replaces `controller`."""
-    latency_steps: int = 0
-    """Actions dropped at the start of each predicted chunk (the paper's latency rule)."""
-    samples: int = 1
-    """Policy chunks drawn per prediction; their element-wise median is executed."""
-    device: str = "cpu"
-    """Torch device the policy runs on ("cuda" on a GPU); the simulator stays on the CPU."""
 
 
 def make_controller(config: RolloutConfig, catalogue, spec):

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from dexfruit.options import add_field, add_fields, fields_from_args
 from dexfruit.privileged import FRUIT_STATE_DIM
 from dexfruit.rotations import POSE_DIM
 from dexfruit.tactile import GAIN, TAU
@@ -94,17 +95,23 @@ class PolicyConfig:
 
     # -- optimisation -------------------------------------------------------------------
     lr: float = 3e-4
+    """Peak learning rate of AdamW (cosine schedule after the warm-up)."""
     betas: tuple[float, float] = (0.95, 0.999)
     weight_decay: float = 1e-6
     warmup_steps: int = 2000
+    """Optimiser steps of linear learning-rate warm-up."""
     batch_size: int = 128
+    """Training windows per optimiser step."""
     epochs: int = 1000
+    """Passes over the training windows."""
     seed: int = 42
+    """Seeds the weights, the split, the batches and the noise of every epoch."""
     ema_power: float = 0.75
     ema_inv_gamma: float = 1.0
     ema_max_decay: float = 0.9999
     val_ratio: float = 0.1
     num_workers: int = 0
+    """DataLoader worker processes (0: load in the training process)."""
     frame_cache_mb: float = 4096
     """Training keeps each split's preprocessed observation frames in RAM when they fit in
     this many MB (0: never), so a batch is a gather instead of decoding and preprocessing
@@ -248,35 +255,40 @@ def make_config(profile: str = "cpu", **overrides: Any) -> PolicyConfig:
     return PROFILES[profile](**overrides)
 
 
+DEFAULT_PROFILE = "cpu"
+"""What `dexfruit train` builds on when no --profile is given."""
+PROFILE_OPTIONS = ("epochs", "batch_size", "num_workers", "seed", "lr", "warmup_steps")
+"""Fields `dexfruit train` can override; unset, each is its profile's."""
+
+
+def _profiles_say(name: str) -> str:
+    values = ", ".join(f"{p} {getattr(make_config(p), name)}" for p in sorted(PROFILES))
+    return f"Default: the profile's ({values})."
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The ``dexfruit train`` options (also ``python -m dexfruit.policy.train``).
+    """The ``dexfruit train`` options (also ``python -m dexfruit.policy.train``), made
+    from `PolicyConfig`'s fields (`dexfruit.options`).
 
     Kept here, free of torch, so ``dexfruit --help`` stays fast.
     """
     parser.add_argument("--data", required=True, help="episode store (.zarr) to train on")
-    parser.add_argument("--variant", choices=VARIANTS, default="dexfruit")
-    parser.add_argument("--gate", choices=GATES, default="image", help="dexfruit only")
-    parser.add_argument("--profile", choices=sorted(PROFILES), default="cpu")
+    add_fields(parser, PolicyConfig, ("variant", "gate"))
+    parser.add_argument("--profile", choices=sorted(PROFILES), default=DEFAULT_PROFILE)
     parser.add_argument("--out", required=True, help="run directory (checkpoints, tb, csv)")
-    parser.add_argument("--epochs", type=int, help="override the profile's epochs")
-    parser.add_argument("--batch-size", type=int, help="override the profile's batch size")
-    parser.add_argument("--num-workers", type=int, help="DataLoader workers (default 0)")
-    parser.add_argument("--seed", type=int, help="override the seed (default 42)")
-    parser.add_argument("--lr", type=float, help="override the peak learning rate (3e-4)")
-    parser.add_argument("--warmup-steps", type=int, help="override the profile's warm-up steps")
-    parser.add_argument(
-        "--relative-dims",
-        type=int,
+    for name in PROFILE_OPTIONS:
+        add_field(parser, PolicyConfig, name, default=None, note=_profiles_say(name))
+    add_field(
+        parser,
+        PolicyConfig,
+        "relative_dims",
         nargs="*",
         metavar="DIM",
-        help="action dimensions predicted relative to the latest measured pose, e.g. 0 1 2 9 "
-        "(wrist xyz and jaw); default: the profile's",
+        default=None,
+        note=_profiles_say("relative_dims") + " Give none for all absolute.",
     )
-    parser.add_argument(
-        "--prediction-type",
-        choices=PREDICTION_TYPES,
-        help="what the U-Net predicts: the noise (the paper), the clean chunk or the "
-        "velocity; default: the profile's",
+    add_field(
+        parser, PolicyConfig, "prediction_type", default=None, note=_profiles_say("prediction_type")
     )
     parser.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/last")
     parser.add_argument(
@@ -287,3 +299,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "fine-tune on a larger store; --gate may differ (a learned gate starts fresh)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """The `PolicyConfig` fields the `add_arguments` options set (the profile is chosen
+    apart, by ``args.profile``)."""
+    values = fields_from_args(PolicyConfig, args)
+    values.pop("profile", None)
+    return values

@@ -44,7 +44,7 @@ from dexfruit.policy.checkpoint import (
     resolve_checkpoint,
     save_checkpoint,
 )
-from dexfruit.policy.config import PolicyConfig, add_arguments, make_config
+from dexfruit.policy.config import PolicyConfig, add_arguments, make_config, overrides_from_args
 from dexfruit.policy.dataset import PolicyDataset, data_fingerprint, training_lowdim
 from dexfruit.policy.model import ACTION_GROUPS, DiffusionPolicy
 from dexfruit.policy.preprocess import collate
@@ -426,19 +426,7 @@ def train(
 
 def run_from_args(args: argparse.Namespace) -> int:
     """Build the config from parsed `add_arguments` options and train."""
-    overrides = {
-        "variant": args.variant,
-        "gate": args.gate,
-        "epochs": args.epochs,
-        "batch_size": args.batch_size,
-        "num_workers": args.num_workers,
-        "seed": args.seed,
-        "lr": args.lr,
-        "warmup_steps": args.warmup_steps,
-        "relative_dims": args.relative_dims,
-        "prediction_type": args.prediction_type,
-    }
-    config = make_config(args.profile, **{k: v for k, v in overrides.items() if v is not None})
+    config = make_config(args.profile, **overrides_from_args(args))
     last = train(
         config,
         args.data,

@@ -24,7 +24,7 @@ after the last stored episode's seed.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +32,8 @@ from tqdm import tqdm
 
 from dexfruit.data.store import OBSERVATION_KEYS, EpisodeStore, KeySpec, StoreConfig, store_info
 from dexfruit.privileged import FRUIT_STATE_DIM, FRUIT_STATE_KEY
-from dexfruit.sim.controllers import SPEED_SPREAD, Phase, expert, obs_rotation
+from dexfruit.sim.config import CollectConfig
+from dexfruit.sim.controllers import Phase, expert, obs_rotation
 from dexfruit.sim.env import PickPlaceEnv
 from dexfruit.tactile import TACTILE_KEYS, reference_key
 
@@ -42,61 +43,6 @@ EXTRA_KEYS = {
     "bruise_fraction": KeySpec("float32", ()),
     "is_success": KeySpec("bool", ()),
 }
-
-
-@dataclass(frozen=True)
-class CollectConfig:
-    fruit: str = "strawberry"
-    sizes: tuple[str, ...] = ()
-    """Size classes to draw from (uniformly); empty = all of the kind's classes."""
-    episodes: int = 150
-    """Episodes to keep (successful ones unless keep_failed)."""
-    seed: int = 0
-    image_size: int = 96
-    tactile_size: int = 96
-    keep_failed: bool = False
-    """Also store failed demonstrations (flagged in meta/episode_success)."""
-    max_steps: int = 200
-    max_attempts_factor: float = 2.0
-    """Give up after this many attempts per requested episode."""
-    action_noise: float = 0.0
-    """Std (m) of the smooth noise added to the executed wrist position (DART), on every
-    axis (along the jaw only while it is open); the recorded action stays the expert's
-    command. 0 = plain demos."""
-    start_spread: float = 0.0
-    """Half-width (m) of where each reset places the pedestal and fruit (`WorldConfig`);
-    0 = the paper's fixed place."""
-    tactile_config: str | None = None
-    """DenseTact appearance file (`WorldConfig.tactile_config`); None = the default."""
-    noise_time_constant: float = 0.5
-    """Correlation time (s) of that noise: slow drifts like a policy's, not jitter."""
-    gripper_noise: float = 0.0
-    """Std (closure units, 1 = closed) of smooth noise on the executed jaw command while
-    no sensor feels contact; the recorded action stays the expert's. 0 = none."""
-    gripper_pause_rate: float = 0.0
-    """Chance per step, while no sensor feels contact, that the executed jaw command
-    stalls for 1-4 steps (a jaw left short of the fruit). 0 = never."""
-    early_close_rate: float = 0.0
-    """Share of episodes whose executed jaw closes early, during the descent, to a random
-    30-90 % of the closure at which it would touch that fruit, while the recorded action
-    keeps the expert's open jaw: demos then show a policy that closed too soon above the
-    fruit to open and go on down (cloned policies stall there; docs/policy.md). 0 = never."""
-    speed_spread: float = SPEED_SPREAD
-    """Half-width (m/s) of the per-episode spread of the expert's wrist speed around its
-    default (0 = one speed). The window cannot show it, yet a policy cloned from demos
-    without it failed in closed loop (`Variability`)."""
-
-    def __post_init__(self) -> None:
-        if self.episodes < 1:
-            raise ValueError(f"episodes must be at least 1, got {self.episodes}")
-        if self.max_steps < 1:
-            raise ValueError(f"max_steps must be at least 1, got {self.max_steps}")
-        for name in ("action_noise", "gripper_noise"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("gripper_pause_rate", "early_close_rate"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
 
 
 class SmoothNoise:

@@ -28,6 +28,7 @@ import numpy as np
 
 from dexfruit.rotations import matrix_to_rot6d, rot6d_to_matrix
 from dexfruit.sim.catalogue import Catalogue, FruitSpec
+from dexfruit.sim.config import SPEED_SPREAD
 from dexfruit.sim.scene import GOAL_CENTER, series_stiffness
 from dexfruit.sim.world import TOP_DOWN
 from dexfruit.tactile import TAU, tactile_energies
@@ -303,10 +304,6 @@ class FixedGrasp(TactileGrasp):
         self.fixed_width = width - 2.0 * hold_squeeze(
             catalogue, spec, self.base_config.safety_factor, width
         )
-
-
-SPEED_SPREAD = 0.04
-"""The demonstrator's per-episode speed spread (m/s) around `GraspConfig.speed`."""
 
 
 def expert(

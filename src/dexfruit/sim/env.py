@@ -27,9 +27,10 @@ import numpy as np
 from dexfruit.privileged import FRUIT_STATE_DIM, FRUIT_STATE_KEY
 from dexfruit.rotations import POSE_DIM, rot6d_to_matrix
 from dexfruit.sim.catalogue import Catalogue
+from dexfruit.sim.config import WorldConfig
 from dexfruit.sim.probe import ProbeResult, measure_stiffness
 from dexfruit.sim.scene import GOAL_CENTER, GOAL_HALF_SIZE
-from dexfruit.sim.world import WORKSPACE_HIGH, WORKSPACE_LOW, FruitWorld, WorldConfig
+from dexfruit.sim.world import WORKSPACE_HIGH, WORKSPACE_LOW, FruitWorld
 from dexfruit.tactile import REFERENCE_KEYS, TACTILE_KEYS, tactile_energies
 
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import mujoco
@@ -33,6 +33,7 @@ from tqdm import tqdm
 
 from dexfruit.rotations import matrix_to_rot6d
 from dexfruit.sim.catalogue import load_catalogue
+from dexfruit.sim.config import ScanConfig
 from dexfruit.sim.damage import BRUISED_AT, DamageState
 from dexfruit.sim.env import PickPlaceEnv
 from dexfruit.sim.fruit_geometry import paint_damage
@@ -40,36 +41,6 @@ from dexfruit.sim.scene import add_fruit_assets
 from dexfruit.sim.world import TOP_DOWN, FruitWorld
 from dexfruit.tactile import TAU
 from dexfruit.video import write_video
-
-
-@dataclass(frozen=True)
-class ScanConfig:
-    frames: int = 120
-    """Frames over one 360-degree orbit (the paper's captures: 60-200)."""
-    size: int = 256
-    """Image side (pixels)."""
-    fovy_deg: float = 40.0
-    """Vertical field of view of the scanning camera (a webcam: ~40-60 deg)."""
-    distance_lengths: float = 2.5
-    """Orbit radius in fruit lengths."""
-    elevation_deg: tuple[float, float] = (-20.0, 35.0)
-    """The orbit's lowest and highest elevation; it rises and falls twice per turn."""
-    backdrop_rgb: tuple[float, float, float] = (0.92, 0.92, 0.9)
-
-    def __post_init__(self) -> None:
-        if self.frames < MIN_FRAMES:
-            raise ValueError(f"a scan needs at least {MIN_FRAMES} frames, got {self.frames}")
-        if not MIN_SIZE <= self.size <= MAX_SIZE:
-            raise ValueError(f"scan images must be {MIN_SIZE}-{MAX_SIZE} px, got {self.size}")
-
-
-MIN_FRAMES = 3
-"""Fewest views from which a reconstruction can triangulate anything."""
-MIN_SIZE = 32
-"""Smallest image side (px) on which a fruit still covers more than a few pixels."""
-MAX_SIZE = 4096
-"""Largest scan image side (px): MuJoCo's offscreen buffer cannot be made much larger."""
-
 
 DAMAGING_SERVO_N_PER_MM = 8.0
 """Jaw servo stiffness of the rigid gripper that damages scanned fruit: 6 mm past contact is
@@ -108,8 +79,8 @@ def _scan_model(world: FruitWorld, config: ScanConfig) -> mujoco.MjModel:
     mj.visual.headlight.diffuse = [0.0, 0.0, 0.0]  # the headlight moves with the camera
     mj.visual.headlight.specular = [0.0, 0.0, 0.0]
     mj.visual.global_.fovy = config.fovy_deg
-    mj.visual.global_.offwidth = max(640, config.size)
-    mj.visual.global_.offheight = max(480, config.size)
+    mj.visual.global_.offwidth = max(640, config.image_size)
+    mj.visual.global_.offheight = max(480, config.image_size)
     mj.visual.quality.shadowsize = 0
     rgb = list(config.backdrop_rgb)
     mj.add_texture(
@@ -194,7 +165,7 @@ def render_scan(world: FruitWorld, out: Path, config: ScanConfig, progress: bool
     model = _scan_model(world, config)
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
-    size = config.size
+    size = config.image_size
     color = mujoco.Renderer(model, size, size)
     depth_r = mujoco.Renderer(model, size, size)
     depth_r.enable_depth_rendering()

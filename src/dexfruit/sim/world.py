@@ -16,7 +16,6 @@ from dataclasses import dataclass, field, replace
 import mujoco
 import numpy as np
 
-from dexfruit.data.store import MIN_IMAGE_SIDE
 from dexfruit.rotations import matrix_to_rot6d
 from dexfruit.sim import damage as dmg
 from dexfruit.sim.catalogue import (
@@ -26,6 +25,7 @@ from dexfruit.sim.catalogue import (
     load_catalogue,
     sample_instance,
 )
+from dexfruit.sim.config import WorldConfig
 from dexfruit.sim.densetact import DenseTactConfig, DenseTactSensor, load_config
 from dexfruit.sim.fruit_geometry import (
     FruitGeometry,
@@ -53,55 +53,6 @@ TOP_DOWN = np.diag([1.0, -1.0, -1.0])
 #: lower z bound keeps the domes (12.5 mm) off the table.
 WORKSPACE_LOW = np.array([-0.25, -0.2, 0.014])
 WORKSPACE_HIGH = np.array([0.35, 0.2, 0.35])
-#: Largest `WorldConfig.start_spread` (m): the start square's half-width (50 mm) less the
-#: pedestal post's radius (14 mm) and a margin, so the pedestal stays on the square.
-START_SPREAD_MAX = 0.035
-
-
-@dataclass(frozen=True)
-class WorldConfig:
-    """Settings of the simulated world (saved with every artefact made from it)."""
-
-    image_size: int = 96
-    """Wrist camera image side (pixels); the paper resizes to 224."""
-    tactile_size: int = 96
-    """DenseTact image side (pixels); the paper uses 224."""
-    control_hz: float = 10.0
-    """Policy / controller rate (paper: ~10 Hz)."""
-    max_linear_speed: float = 0.25
-    """Fastest the wrist follows its target (m/s), like the arm's trajectory limit."""
-    max_linear_accel: float = 1.5
-    """Wrist acceleration limit (m/s^2): speed ramps instead of jumping."""
-    max_angular_speed: float = 2.0
-    """Fastest the wrist turns towards its target (rad/s)."""
-    damage_every: int = 10
-    """Physics steps between damage updates (every 20 ms: contact forces change on a
-    ~30 ms time scale here)."""
-    tactile_noise: bool = True
-    """Per-frame sensor noise on the DenseTact images."""
-    catalogue_path: str | None = None
-    """Fruit catalogue file; None = the bundled one."""
-    tactile_config: str | None = None
-    """DenseTact appearance file (TOML; `dexfruit tactile calibrate` fits one to a real
-    sensor); None = the default synthesis. Its resolution and dome radius are the world's
-    (`tactile_size`, the catalogue's sensor)."""
-    start_spread: float = 0.0
-    """Half-width (m) of the square, centred in the white start square, in which each reset
-    places the pedestal and its fruit (uniformly). 0 = always the centre, as in the paper
-    (which fixed the fruit's place so that touch alone could find it); e.g. 0.03 makes a
-    world where only vision tells where the fruit is."""
-
-    def __post_init__(self) -> None:
-        if min(self.image_size, self.tactile_size) < MIN_IMAGE_SIDE:
-            raise ValueError(
-                f"image sizes must be at least {MIN_IMAGE_SIDE} px, got {self.image_size} "
-                f"(wrist) and {self.tactile_size} (tactile)"
-            )
-        if not self.start_spread >= 0.0 or self.start_spread > START_SPREAD_MAX:
-            raise ValueError(
-                f"start_spread must be in [0, {START_SPREAD_MAX}] m (the pedestal stays on the "
-                f"start square), got {self.start_spread}"
-            )
 
 
 @dataclass
