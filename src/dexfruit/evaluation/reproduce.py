@@ -83,8 +83,9 @@ class ReproduceProfile:
     image_size: int = RolloutConfig.image_size
     """Side (px) of the wrist and DenseTact frames of the demos and the evaluation."""
     policy_profile: str = "cpu"
-    policy_overrides: dict[str, Any] = field(default_factory=lambda: {"epochs": 20})
-    """`PolicyConfig` fields over the policy profile's, e.g. epochs."""
+    policy_overrides: dict[str, Any] = field(default_factory=dict)
+    """`PolicyConfig` fields over the policy profile's, e.g. epochs; none: the recipe of
+    the shipped policies."""
     scan_frames: int = 60
     scan_image_size: int = 160
     splat_steps: int = 2000
@@ -123,9 +124,7 @@ PROFILES = {
         splat_steps=600,
     ),
     "quick": ReproduceProfile(name="quick"),
-    "paper": ReproduceProfile(
-        name="paper", shipped=False, policy_profile="paper", policy_overrides={}
-    ),
+    "paper": ReproduceProfile(name="paper", shipped=False, policy_profile="paper"),
 }
 STAGES = ("models", "evaluate", "scans", "fruitsplat", "report")
 

@@ -217,12 +217,9 @@ def paper_config(**overrides: Any) -> PolicyConfig:
 
 
 def cpu_config(**overrides: Any) -> PolicyConfig:
-    """A small model for a 2-core CPU: 64 px, narrow ResNet-10t encoders, 64-D features,
-    a U-Net that predicts the clean chunk (x0).
-
-    ~0.2 s per batch of 32 on a 2-core Xeon with the frames cached, so an epoch of 160
-    demonstrations takes ~75 s (docs/policy.md); train tens of epochs for quality.
-    """
+    """The shipped policies' recipe, for a 2-core CPU: 64 px, narrow ResNet-10t encoders,
+    64-D features, a U-Net that predicts the clean chunk (x0) with the jaw relative to the
+    measured jaw, 8 epochs (epoch times in BENCHMARKS.md)."""
     settings: dict[str, Any] = {
         "profile": "cpu",
         "image_size": 64,
@@ -237,9 +234,13 @@ def cpu_config(**overrides: Any) -> PolicyConfig:
         # chunks ~25 mm off and picks 1/72 on privileged state, x0 ~7 mm and 64/72
         # (docs/policy.md, "x0 prediction").
         "prediction_type": "sample",
+        # The jaw as a change from the measured jaw: a hold then reads "stay where the jaw
+        # is", and small fruit no longer slip from a closure that wobbles between chunks
+        # (docs/policy.md, "Recovery demos and a relative jaw").
+        "relative_dims": (9,),
         "batch_size": 32,
         "warmup_steps": 100,
-        "epochs": 4,
+        "epochs": 8,
         "checkpoint_every": 2,
     }
     return PolicyConfig(**(settings | overrides))
