@@ -10,6 +10,7 @@ from pathlib import Path
 
 from dexfruit import __version__, use_passive_openmp_waiting
 from dexfruit.console import run_command
+from dexfruit.data.config import LeRobotExportConfig
 from dexfruit.evaluation.config import HELD_OUT_SEED, EvaluateConfig, RolloutConfig
 from dexfruit.options import add_field, add_fields, fields_from_args
 from dexfruit.sim.config import START_SPREAD_MAX, CollectConfig, ScanConfig, WorldConfig
@@ -288,6 +289,22 @@ def _data(args: argparse.Namespace) -> int:
         )
         summary = import_hdf5(args.directory, args.out, config, progress=not args.no_progress)
         print(json.dumps(summary, indent=2, default=str))
+    elif args.data_command == "export-lerobot":
+        from dexfruit.data.lerobot import export_lerobot
+
+        config = LeRobotExportConfig(**fields_from_args(LeRobotExportConfig, args))
+        summary = export_lerobot(args.path, args.out, config, progress=not args.no_progress)
+        print(
+            f"{summary['episodes']} episodes ({summary['frames']} frames) written to "
+            f"{summary['path']} as a LeRobot v3.0 dataset, {summary['bytes'] / 1e6:.1f} MB"
+        )
+    elif args.data_command == "import-lerobot":
+        from dexfruit.data.lerobot import import_lerobot, parse_key_map
+
+        summary = import_lerobot(
+            args.dataset, args.out, parse_key_map(args.map), progress=not args.no_progress
+        )
+        print(f"{summary['episodes']} episodes imported into {summary['path']}")
     elif args.data_command == "view":
         from dexfruit.data.view import plot_actions, write_episode_video
 
@@ -584,7 +601,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_collect)
 
-    p = sub.add_parser("data", help="inspect, check, merge, import and view episode stores")
+    p = sub.add_parser("data", help="inspect, check, merge, import, export and view episode stores")
     dsub = p.add_subparsers(dest="data_command", required=True, metavar="TOOL")
     d = dsub.add_parser("info", help="episodes, frames, keys and size of a store")
     d.add_argument("path")
@@ -616,6 +633,35 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--every", type=int, default=1, help="keep every n-th step (30 Hz -> 10 Hz: 3)")
     d.add_argument("--gripper-units", choices=("auto", "xarm", "unit"), default="auto")
     d.add_argument("--fruit", default=None)
+    d.add_argument("--no-progress", action="store_true")
+    d = dsub.add_parser(
+        "export-lerobot",
+        help="write a store as a LeRobotDataset v3.0 (parquet + mp4), for LeRobot's policies",
+        description="Write every episode of STORE as a LeRobot v3.0 dataset in OUT_DIR: "
+        "meta/info.json, stats.json, tasks.parquet and episodes, data/ parquet (action, "
+        "observation.state, observation.contact_energy, ...) and one H.264 video stream per "
+        "camera under videos/ (wrist, both tactile sensors and each sensor's reference frame, "
+        "from which the tactile difference is recomputed). docs/episode-store.md has the "
+        "layout and the round trip's measured loss.",
+    )
+    d.add_argument("path", metavar="STORE")
+    d.add_argument("out", metavar="OUT_DIR")
+    export = LeRobotExportConfig()
+    add_field(d, export, "fps", metavar="HZ")
+    add_fields(d, export, ("crf", "pix_fmt", "gop", "robot_type", "overwrite"))
+    d.add_argument("--no-progress", action="store_true")
+    d = dsub.add_parser(
+        "import-lerobot",
+        help="bring a LeRobotDataset v3.0 into a new store",
+        description="Read a LeRobot v3.0 dataset (one exported by `export-lerobot`, or a "
+        "recording made with LeRobot's tools) into a new episode store. --map names the "
+        "dataset's feature for a store key where they differ, e.g. --map "
+        "wrist_rgb=observation.images.front pose=observation.state; a tactile reference the "
+        "dataset lacks becomes each episode's first frame of that sensor.",
+    )
+    d.add_argument("dataset", metavar="DATASET_DIR")
+    d.add_argument("out", metavar="OUT_STORE")
+    d.add_argument("--map", nargs="+", metavar="KEY=FEATURE", help="store key = dataset feature")
     d.add_argument("--no-progress", action="store_true")
     d = dsub.add_parser("view", help="video of one episode (+ a plot of actions across episodes)")
     d.add_argument("path")
