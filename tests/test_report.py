@@ -47,6 +47,15 @@ def test_report_writes_table_one_figures_and_clips(evaluations: list[Path], tmp_
         assert (report / name).stat().st_size > 1000
 
 
+def test_a_report_without_clips_says_where_they_are(evaluations: list[Path], tmp_path: Path):
+    report = tmp_path / "report"
+    assert main(["report", *map(str, evaluations), "--out", str(report), "--no-clips"]) == 0
+    assert not list(report.glob("clip-*.gif"))
+    assert "each evaluation folder keeps its own in <code>clips/</code>" in (
+        report / "index.html"
+    ).read_text()
+
+
 def page_checks(index: Path, tmp_path: Path) -> tuple[dict[str, str], str]:
     """Open a report page in headless Chromium: its self-check (images, broken images,
     errors) and the page as the browser built it."""

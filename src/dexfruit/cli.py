@@ -57,7 +57,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     from dexfruit.evaluation.report import build_report
 
-    result = build_report(args.evaluations, args.out, args.fruitsplat)
+    result = build_report(args.evaluations, args.out, args.fruitsplat, clips=args.clips)
     print(f"report: {result['index']} (Table I also in table1.md and table1.csv)")
     return 0
 
@@ -445,6 +445,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         metavar="DIR",
         help="FruitSplat before/after folders of `dexfruit reproduce` (OUT/fruitsplat/*)",
+    )
+    p.add_argument(
+        "--clips",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="copy the evaluations' filmed trials into the page; --no-clips keeps it small "
+        "enough to commit (default: %(default)s)",
     )
     p.set_defaults(func=_report)
 

@@ -326,8 +326,13 @@ def _page(
     clips_html = "".join(
         f'<figure><img src="{esc(name)}" alt="{esc(caption)}"><figcaption>{esc(caption)}'
         "</figcaption></figure>"
-        for name, caption in clips
+        for name, caption in clips or ()
     )
+    if clips is None:
+        clips_html = (
+            "<p>Clips are left out of this page (<code>--no-clips</code>); each evaluation "
+            "folder keeps its own in <code>clips/</code>.</p>"
+        )
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>DexFruit evaluation report</title>
 <style>
@@ -413,12 +418,17 @@ def _fruitsplat_section(scans: list[Path], out: Path) -> str:
 
 
 def build_report(
-    eval_dirs: list[str | Path], out: str | Path, fruitsplat: list[str | Path] = ()
+    eval_dirs: list[str | Path],
+    out: str | Path,
+    fruitsplat: list[str | Path] = (),
+    clips: bool = True,
 ) -> dict:
     """Write the report folder; returns {"index": path, "rows": Table I rows}.
 
     ``fruitsplat``: before/after folders of `dexfruit reproduce` (summary.json and
     compare.html of FruitSplat on scans of one handled fruit), shown in their own section.
+    ``clips=False`` leaves the filmed trials out (a page small enough to commit; they stay
+    in each evaluation's clips/).
     """
     if not eval_dirs:
         raise ValueError("give at least one `dexfruit evaluate` folder")
@@ -428,17 +438,17 @@ def build_report(
     out.mkdir(parents=True, exist_ok=True)
     rows = table_rows(evaluations)
     figures = _figures(evaluations, out)
-    clips = []
-    for e in evaluations:
+    filmed = []
+    for e in evaluations if clips else ():
         for clip in sorted((e.path / "clips").glob("*.gif")):
             name = f"clip-{e.method}-{e.fruit}-{clip.stem}.gif"
             shutil.copyfile(clip, out / name)
-            clips.append((name, f"{e.label}, {e.fruit}, {clip.stem}"))
+            filmed.append((name, f"{e.label}, {e.fruit}, {clip.stem}"))
     scans = _fruitsplat_section([Path(p) for p in fruitsplat], out)
     files = {
         "table1.md": table1_markdown(evaluations, rows),
         "table1.csv": _csv(rows),
-        "index.html": _page(evaluations, rows, figures, clips, scans),
+        "index.html": _page(evaluations, rows, figures, filmed if clips else None, scans),
     }
     for name, text in files.items():
         with atomic_output(out / name) as f:
