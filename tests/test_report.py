@@ -51,9 +51,10 @@ def test_a_report_without_clips_says_where_they_are(evaluations: list[Path], tmp
     report = tmp_path / "report"
     assert main(["report", *map(str, evaluations), "--out", str(report), "--no-clips"]) == 0
     assert not list(report.glob("clip-*.gif"))
-    assert "each evaluation folder keeps its own in <code>clips/</code>" in (
-        report / "index.html"
-    ).read_text()
+    assert (
+        "each evaluation folder keeps its own in <code>clips/</code>"
+        in (report / "index.html").read_text()
+    )
 
 
 def page_checks(index: Path, tmp_path: Path) -> tuple[dict[str, str], str]:

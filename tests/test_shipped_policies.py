@@ -1,11 +1,12 @@
 """The policies that ship in models/ still behave as measured in today's simulator.
 
 A change to the world, the tactile synthesis or the preprocessing that breaks trained
-policies fails here, not in a user's evaluation. The shipped strawberry policies pick and
-place 65-70 of 72 held-out strawberries with one draw, the tomato policy 44 of 48 tomatoes
-(their model cards); the bars sit at or just below what each did on the 4 medium fruit of
-seeds 1000-1003 (one torch thread, as in their evaluations), and a policy broken by such a
-change lifts none.
+policies fails here, not in a user's evaluation. Each fruit's `dexfruit` switch runs 4
+medium fruit (seeds 1000-1003), the other variants 2 (seeds 1000-1001; their encoders are
+the switch's, so the switch's runs already cover the shared pipeline), on one torch thread
+as in their evaluations. The bars sit at or just below what each did there (the figures
+beside them); a policy broken by such a change lifts none. Their model cards give the full
+evaluation.
 """
 
 from __future__ import annotations
@@ -23,13 +24,14 @@ MODELS = Path(__file__).resolve().parents[1] / "models"
 
 
 SHIPPED = {
-    "strawberry/dexfruit": {"lifted": 4, "placed": 3},  # lifted 4, placed 3 of seeds 1000-1003
-    "strawberry/touch": {"lifted": 4, "placed": 3},  # lifted 4, placed 4
-    "strawberry/vision": {"lifted": 4, "placed": 3},  # lifted 4, placed 4
-    "strawberry/vision_touch": {"lifted": 4, "placed": 3},  # lifted 4, placed 4
-    "tomato/dexfruit": {"lifted": 3, "placed": 2},  # lifted 3, placed 3
+    # fruit/variant: (episodes, lifted bar, placed bar), then what it did there
+    "strawberry/dexfruit": (4, 4, 3),  # lifted 4, placed 3 of seeds 1000-1003
+    "strawberry/touch": (2, 2, 1),  # lifted 2, placed 2 of seeds 1000-1001
+    "strawberry/vision": (2, 2, 1),  # lifted 2, placed 2
+    "strawberry/vision_touch": (2, 2, 1),  # lifted 2, placed 2
+    "tomato/dexfruit": (4, 3, 2),  # lifted 3, placed 3 of seeds 1000-1003
 }
-"""Shipped models (fruit/variant) and their bars on the 4 medium fruit of seeds 1000-1003."""
+"""Shipped models and their bars on medium fruit from seed 1000."""
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))
@@ -47,13 +49,13 @@ def test_the_shipped_policy_still_lifts_and_places_fruit_with_one_draw(name: str
     config = RolloutConfig(
         fruit=name.split("/")[0],
         size="medium",
-        episodes=4,
+        episodes=SHIPPED[name][0],
         seed=1000,
         checkpoint=str(MODELS / name),
         samples=1,
     )
     report = run_rollouts(config, progress=False)
     lifted = sum(e["lifted"] for e in report["episodes"])
-    bars = SHIPPED[name]
-    assert lifted >= bars["lifted"] and report["successes"] >= bars["placed"], report["episodes"]
+    _, lifted_bar, placed_bar = SHIPPED[name]
+    assert lifted >= lifted_bar and report["successes"] >= placed_bar, report["episodes"]
     assert report["failures"]["missed grasp"] == 0

@@ -306,9 +306,14 @@ def _data(args: argparse.Namespace) -> int:
         )
         print(f"{summary['episodes']} episodes imported into {summary['path']}")
     elif args.data_command == "view":
-        from dexfruit.data.view import plot_actions, write_episode_video
+        from dexfruit.data.view import plot_actions, write_episode_rerun, write_episode_video
 
-        print(write_episode_video(args.path, args.episode, args.out))
+        if args.out is None and args.rerun is None:
+            raise ValueError("give --out (a video) or --rerun (a recording), or both")
+        if args.out is not None:
+            print(write_episode_video(args.path, args.episode, args.out))
+        if args.rerun is not None:
+            print(write_episode_rerun(args.path, args.episode, args.rerun))
         if args.actions_plot:
             print(plot_actions(args.path, args.actions_plot))
     return 0
@@ -670,10 +675,19 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("out", metavar="OUT_STORE")
     d.add_argument("--map", nargs="+", metavar="KEY=FEATURE", help="store key = dataset feature")
     d.add_argument("--no-progress", action="store_true")
-    d = dsub.add_parser("view", help="video of one episode (+ a plot of actions across episodes)")
+    d = dsub.add_parser(
+        "view", help="video or rerun recording of one episode (+ a plot of actions across episodes)"
+    )
     d.add_argument("path")
     d.add_argument("--episode", type=int, default=0)
-    d.add_argument("--out", required=True, help=".mp4 or .gif")
+    d.add_argument("--out", help=".mp4 or .gif")
+    d.add_argument(
+        "--rerun",
+        metavar="RRD",
+        help="also (or instead) write a rerun recording (.rrd): images, difference images, "
+        "contact energy against tau, pose, action and jaw on one timeline; open it with "
+        "`rerun RRD`",
+    )
     d.add_argument("--actions-plot", metavar="PNG", help="also plot all episodes' actions")
     p.set_defaults(func=_data)
 

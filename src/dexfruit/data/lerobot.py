@@ -124,7 +124,9 @@ class _VideoWriter:
         stream.width = stream.height = self.size
         stream.pix_fmt = self.config.pix_fmt
         stream.time_base = 1 / self.rate
-        stream.options = {"crf": str(self.config.crf), "g": str(self.config.gop)}
+        # no B-frames, and every episode starts on a key frame (below): a reader can cut an
+        # episode's samples out of the file without decoding its neighbours (rerun's does)
+        stream.options = {"crf": str(self.config.crf), "g": str(self.config.gop), "bf": "0"}
         self.stream, self.frames = stream, 0
 
     def append(self, frames: np.ndarray) -> dict[str, Any]:
@@ -135,9 +137,11 @@ class _VideoWriter:
         if self.container is None:
             self._open()
         start = self.frames
-        for frame in frames:
+        for i, frame in enumerate(frames):
             picture = av.VideoFrame.from_ndarray(np.ascontiguousarray(frame), format="rgb24")
             picture.pts = self.frames
+            if i == 0:
+                picture.pict_type = av.video.frame.PictureType.I
             self.frames += 1
             for packet in self.stream.encode(picture):
                 self.roller.bytes += packet.size

@@ -1,5 +1,6 @@
-"""LeRobotDataset v3.0 export and import: the layout LeRobot reads, and a round trip that
-keeps every episode, action and pose exactly and the images within the codec's loss."""
+"""Exchange with the field's tools: LeRobotDataset v3.0 export and import (the layout
+LeRobot reads, a round trip that keeps every episode, action and pose exactly and the images
+within the codec's loss) and rerun recordings of an episode, read back with rerun's API."""
 
 from __future__ import annotations
 
@@ -178,3 +179,43 @@ def test_an_existing_export_is_kept_unless_overwritten(store, exported) -> None:
 
         export_lerobot(store, exported, progress=False)
     assert sorted(p.name for p in exported.iterdir()) == before
+
+
+def test_an_independent_lerobot_reader_streams_every_episode(exported) -> None:
+    """rerun's LeRobot v3 reader (its own implementation, in Rust) takes the export as it is:
+    every episode, its low-dimensional features and its five video streams, cut to the
+    episode without re-encoding (no B-frames; each episode starts on a key frame)."""
+    from rerun.experimental import LeRobotReader
+
+    reader = LeRobotReader(exported)
+    info = json.loads((exported / "meta" / "info.json").read_text())
+    assert reader.version == "v3" and reader.episodes() == list(range(info["total_episodes"]))
+    lengths = pq.read_table(exported / EPISODES_PATH.format(chunk_index=0, file_index=0))
+    for episode, length in enumerate(lengths["length"].to_pylist()):
+        rows: dict[str, int] = {}
+        for chunk in reader.stream(episode):
+            rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+        for name in ("action", "observation.state", *VIDEO_KEYS.values()):
+            assert rows.get("/" + name, 0) >= length, (episode, name, rows)
+
+
+def test_a_rerun_recording_holds_every_stream_of_the_episode(store, tmp_path, capsys) -> None:
+    from rerun.chunk import RrdReader
+
+    from dexfruit.data.view import RERUN_ENTITIES
+
+    out = tmp_path / "episode.rrd"
+    argv = ["data", "view", str(store), "--episode", "1", "--rerun", str(out)]
+    assert main(argv) == 0
+    with EpisodeStore.open(store) as s:
+        length = len(s.get_episode(1, ["pose"])["pose"])
+    rows: dict[str, int] = {}
+    timelines: set[str] = set()
+    for chunk in RrdReader(out).stream():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+        timelines.update(chunk.timeline_names)
+    for entity in RERUN_ENTITIES:
+        assert rows.get("/" + entity) == length, (entity, rows)
+    assert rows["/tactile/left/reference"] == 1 and {"step", "time"} <= timelines
+    assert main(["data", "view", str(store), "--rerun", str(tmp_path / "episode.mp4")]) != 0
+    assert "written to a .rrd file" in capsys.readouterr().err
