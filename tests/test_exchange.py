@@ -202,7 +202,7 @@ def test_an_independent_lerobot_reader_streams_every_episode(exported) -> None:
 def test_a_rerun_recording_holds_every_stream_of_the_episode(store, tmp_path, capsys) -> None:
     from rerun.chunk import RrdReader
 
-    from dexfruit.data.view import RERUN_ENTITIES
+    from dexfruit.data.rerun_log import RERUN_ENTITIES
 
     out = tmp_path / "episode.rrd"
     argv = ["data", "view", str(store), "--episode", "1", "--rerun", str(out)]
@@ -219,3 +219,18 @@ def test_a_rerun_recording_holds_every_stream_of_the_episode(store, tmp_path, ca
     assert rows["/tactile/left/reference"] == 1 and {"step", "time"} <= timelines
     assert main(["data", "view", str(store), "--rerun", str(tmp_path / "episode.mp4")]) != 0
     assert "written to a .rrd file" in capsys.readouterr().err
+
+
+def test_a_rollout_records_its_first_episodes_for_rerun(tmp_path) -> None:
+    from rerun.chunk import RrdReader
+
+    from dexfruit.evaluation.config import RolloutConfig
+    from dexfruit.evaluation.rollout import run_rollouts
+
+    out = tmp_path / "rollout.rrd"
+    config = RolloutConfig(controller="expert", episodes=2, seed=3, image_size=32, tactile_size=32)
+    report = run_rollouts(config, progress=False, rerun_path=out, video_episodes=1)
+    rows: dict[str, int] = {}
+    for chunk in RrdReader(out).stream():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    assert rows["/camera/wrist"] == rows["/gripper/command"] == report["episodes"][0]["steps"]

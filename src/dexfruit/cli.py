@@ -24,7 +24,9 @@ def _rollout(args: argparse.Namespace) -> int:
     from dexfruit.evaluation.rollout import run_rollouts
 
     config = RolloutConfig(**fields_from_args(RolloutConfig, args))
-    report = run_rollouts(config, video_path=args.video, progress=not args.no_progress)
+    report = run_rollouts(
+        config, video_path=args.video, rerun_path=args.rerun, progress=not args.no_progress
+    )
     if not args.episodes_detail:
         report.pop("episodes")
     if args.json:
@@ -386,6 +388,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_field(p, rollout, "size", choices=SIZES)
     add_fields(p, rollout, ("episodes", "seed", "same_fruit"))
     p.add_argument("--video", metavar="PATH", help="write the first episodes as .gif or .mp4")
+    p.add_argument(
+        "--rerun",
+        metavar="RRD",
+        help="record the first episodes for the rerun viewer (.rrd): images, difference "
+        "images, contact energy against tau, pose, action and jaw",
+    )
     _add_episode_options(p, rollout)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(

@@ -19,13 +19,7 @@ import numpy as np  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 
 from dexfruit.data.store import EpisodeStore  # noqa: E402
-from dexfruit.tactile import (  # noqa: E402
-    SENSORS,
-    TACTILE_KEYS,
-    TAU,
-    difference_image,
-    reference_key,
-)
+from dexfruit.tactile import TAU, reference_key  # noqa: E402
 from dexfruit.video import check_video_path, sensor_mosaic, write_video  # noqa: E402
 
 ACTION_LABELS = ("x", "y", "z", "r00", "r01", "r02", "r10", "r11", "r12", "gripper")
@@ -105,58 +99,20 @@ def write_episode_video(store_path: str | Path, index: int, out: str | Path) -> 
     return write_video(out, frames, fps)
 
 
-RERUN_ENTITIES = (
-    "camera/wrist",
-    *(f"tactile/{side}/{part}" for side in SENSORS for part in ("frame", "difference")),
-    *(f"contact_energy/{side}" for side in SENSORS),
-    "contact_energy/tau",
-    "pose/position",
-    "action/position",
-    "gripper/measured",
-    "gripper/command",
-)
-"""What `write_episode_rerun` logs at every step, on the ``step`` and ``time`` timelines
-(each sensor's reference frame is logged once, as ``tactile/<side>/reference``)."""
-
-
 def write_episode_rerun(store_path: str | Path, index: int, out: str | Path) -> Path:
     """Write episode `index` as a rerun recording (.rrd; open it with ``rerun OUT.rrd``):
-    the wrist image, each DenseTact frame and its difference image, the contact energies
-    against tau, the measured and commanded position and the jaw, all on one timeline."""
-    import rerun as rr  # the recording SDK loads only for this viewer
+    the streams of `RerunLog`, on one timeline."""
+    from dexfruit.data.rerun_log import RerunLog  # the recording SDK loads only here
 
-    out = Path(out)
-    if out.suffix != ".rrd":
-        raise ValueError(f"a rerun recording is written to a .rrd file, not {out.name!r}")
     with EpisodeStore.open(store_path) as store:
         _check_episode(store, index)
         ep, refs = store.get_episode(index), store.references(index)
         hz = float(store.attrs["control_hz"])
-        recording_id = f"{Path(store_path).name}-episode-{index}"
-    rec = rr.RecordingStream("dexfruit", recording_id=recording_id)
-    tmp = out.with_name(f".{out.name}.writing")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    rec.save(tmp)
-    for key, side in zip(TACTILE_KEYS, SENSORS, strict=True):
-        rec.log(f"tactile/{side}/reference", rr.Image(refs[key]), static=True)
-    for t in range(len(ep["pose"])):
-        rec.set_time("step", sequence=t)
-        rec.set_time("time", duration=t / hz)
-        rec.log("camera/wrist", rr.Image(ep["wrist_rgb"][t]))
-        for i, (key, side) in enumerate(zip(TACTILE_KEYS, SENSORS, strict=True)):
-            rec.log(f"tactile/{side}/frame", rr.Image(ep[key][t]))
-            diff = difference_image(ep[key][t], refs[key])
-            rec.log(f"tactile/{side}/difference", rr.Image(diff, color_model="L"))
-            rec.log(f"contact_energy/{side}", rr.Scalars(float(ep["contact_energy"][t, i])))
-        rec.log("contact_energy/tau", rr.Scalars(TAU))
-        rec.log("pose/position", rr.Scalars(ep["pose"][t, :3]))
-        rec.log("action/position", rr.Scalars(ep["action"][t, :3]))
-        rec.log("gripper/measured", rr.Scalars(float(ep["pose"][t, 9])))
-        rec.log("gripper/command", rr.Scalars(float(ep["action"][t, 9])))
-    rec.flush()
-    rec.disconnect()
-    tmp.replace(out)
-    return out
+    refs = {reference_key(key): frame for key, frame in refs.items()}
+    with RerunLog(out, f"{Path(store_path).name}-episode-{index}", hz) as log:
+        for t in range(len(ep["pose"])):
+            log.step({k: v[t] for k, v in ep.items()} | refs, ep["action"][t])
+    return Path(out)
 
 
 def plot_actions(store_path: str | Path, out: str | Path, max_episodes: int = 50) -> Path:

@@ -81,8 +81,12 @@ def run_rollouts(
     progress: bool = True,
     controller=None,
     on_fruit: Callable[[FruitWorld, int], None] | None = None,
+    rerun_path: str | Path | None = None,
 ) -> dict:
     """Run the episodes; returns the metrics as a JSON-ready dict.
+
+    ``video_path`` films the first ``video_episodes`` episodes; ``rerun_path`` (.rrd)
+    records the same episodes for the rerun viewer (`dexfruit.data.rerun_log`).
 
     ``controller``: any object with ``reset(obs, info, rng)`` and ``act(obs, dt)`` to run
     instead of the one `make_controller` makes from the config (e.g. a diagnostic policy).
@@ -108,6 +112,11 @@ def run_rollouts(
         start_spread=config.start_spread,
         tactile_config=config.tactile_config,
     )
+    rerun = None
+    if rerun_path is not None:  # the name is checked before any episode runs
+        from dexfruit.data.rerun_log import RerunLog  # the recording SDK only when asked
+
+        rerun = RerunLog(rerun_path, f"rollout-{config.fruit}-{config.seed}", world.control_hz)
     env = PickPlaceEnv(
         fruit=config.fruit,
         size=config.size,
@@ -139,15 +148,20 @@ def run_rollouts(
         # one-episode runs from K, K+1, ... do (how `evaluate` shares trials out).
         controller.reset(obs, info, np.random.default_rng([config.seed + ep, 1]))
         hold_forces = []
+        filmed = ep < video_episodes
+        if rerun is not None and filmed:
+            rerun.new_episode()
         while True:
             action = controller.act(obs, 1.0 / env.config.control_hz)
+            if rerun is not None and filmed:
+                rerun.step(obs, action)
             t0 = time.perf_counter()
             obs, _, terminated, truncated, info = env.step(action)
             step_time += time.perf_counter() - t0
             steps += 1
             if info["held"]:
                 hold_forces.append(float(info["contact_force"].mean()))
-            if video_path is not None and ep < video_episodes:
+            if video_path is not None and filmed:
                 frames.append(sensor_mosaic(obs, obs[TACTILE_KEYS[0]].shape[0]))
             if terminated or truncated:
                 break
@@ -175,6 +189,8 @@ def run_rollouts(
     env.close()
     if video_path is not None and frames:
         write_video(video_path, frames, fps=env.config.control_hz)
+    if rerun is not None:
+        rerun.close()
     per_fruit = episodes[-1:] if config.same_fruit else episodes
     successes = int(sum(e["success"] for e in episodes))
     return {
