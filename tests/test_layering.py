@@ -73,15 +73,31 @@ def _imports(path: Path, module: str, modules: set[str]) -> set[str]:
     return {name for name in found & modules if name != module}
 
 
-def test_no_import_circle_even_inside_functions() -> None:
-    """A circle closed by an import inside a function still imports today, and breaks the
-    day someone moves that import to the top: the static graph must be acyclic."""
+def _graph() -> dict[str, set[str]]:
+    """Every DexFruit module -> the DexFruit modules it imports (function bodies included)."""
     source = Path(dexfruit.__file__).parent.parent
     files = {
         ".".join(p.relative_to(source).with_suffix("").parts).removesuffix(".__init__"): p
         for p in source.joinpath("dexfruit").rglob("*.py")
     }
-    graph = {m: _imports(p, m, set(files)) for m, p in files.items()}
+    return {m: _imports(p, m, set(files)) for m, p in files.items()}
+
+
+def test_the_robot_interface_knows_the_simulator_only_through_its_adapter() -> None:
+    """Recording and deployment code above `dexfruit.robot` cannot tell the simulator from
+    the xArm, and the libraries below it (policy, data, FruitSplat) know no robot."""
+    graph = _graph()
+    for module, imports in graph.items():
+        if module.startswith("dexfruit.robot") and module != "dexfruit.robot.sim_robot":
+            assert not {i for i in imports if i.startswith("dexfruit.sim")}, module
+        if module.startswith(("dexfruit.policy", "dexfruit.data", "dexfruit.fruitsplat")):
+            assert not {i for i in imports if i.startswith("dexfruit.robot")}, module
+
+
+def test_no_import_circle_even_inside_functions() -> None:
+    """A circle closed by an import inside a function still imports today, and breaks the
+    day someone moves that import to the top: the static graph must be acyclic."""
+    graph = _graph()
     done: set[str] = set()
 
     def visit(module: str, path: list[str]) -> None:

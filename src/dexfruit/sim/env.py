@@ -105,7 +105,7 @@ class PickPlaceEnv(gym.Env):
         return obs, self._info(obs)
 
     def step(self, action):
-        position, rotation, gripper = self._validate(action)
+        position, rotation, gripper = self.validate_action(action)
         self.world.step(position, rotation, gripper)
         self.steps += 1
         obs = self._observation()
@@ -116,7 +116,9 @@ class PickPlaceEnv(gym.Env):
         truncated = self.steps >= self.max_steps
         return obs, 0.0 + float(info["is_success"]), terminated, truncated, info
 
-    def _validate(self, action) -> tuple[np.ndarray, np.ndarray, float]:
+    def validate_action(self, action) -> tuple[np.ndarray, np.ndarray, float]:
+        """The target the physics gets for `action`: position, rotation matrix, jaw (the
+        rule in the module doc)."""
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (POSE_DIM,):
             raise ValueError(f"action must have shape ({POSE_DIM},), got {a.shape}")
