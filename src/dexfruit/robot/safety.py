@@ -6,10 +6,9 @@ or pose stream, or the e-stop *stops* the robot: it holds where it is (the measu
 its target; an overload also opens the jaw), the stop is logged with its reason, and it
 stays stopped until `reset` (the next episode). The jaw command is clipped to its limits.
 
-The defaults come from 160 expert demonstrations of the simulated world (BENCHMARKS.md,
-"Robot safety defaults"): the expert's targets lie at most 30 mm from the measured pose
-and move at most 16 mm per tick; its holds reach a contact energy of 1 800 (99th percentile
-of steps).
+The defaults come from 80 expert demonstrations of the simulated world (docs/hardware.md):
+the expert's targets lie at most 30 mm from the measured pose and move at most 16 mm per
+tick; its holds reach a contact energy of 1 800 (99th percentile of steps).
 """
 
 from __future__ import annotations
