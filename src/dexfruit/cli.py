@@ -25,7 +25,11 @@ def _rollout(args: argparse.Namespace) -> int:
 
     config = RolloutConfig(**fields_from_args(RolloutConfig, args))
     report = run_rollouts(
-        config, video_path=args.video, rerun_path=args.rerun, progress=not args.no_progress
+        config,
+        video_path=args.video,
+        rerun_path=args.rerun,
+        probe_dir=args.probe_csv,
+        progress=not args.no_progress,
     )
     if not args.episodes_detail:
         report.pop("episodes")
@@ -61,6 +65,29 @@ def _report(args: argparse.Namespace) -> int:
 
     result = build_report(args.evaluations, args.out, args.fruitsplat, clips=args.clips)
     print(f"report: {result['index']} (Table I also in table1.md and table1.csv)")
+    return 0
+
+
+def _stiffness(args: argparse.Namespace) -> int:
+    from dexfruit.sim.probe import read_probe_csv, stiffness_pct
+
+    before, after = read_probe_csv(args.before), read_probe_csv(args.after)
+    if len(before.spring_constants) != len(after.spring_constants):
+        raise ValueError(
+            f"{args.before} has {len(before.spring_constants)} probe points and {args.after} "
+            f"{len(after.spring_constants)}; probe the same points before and after"
+        )
+    result = {
+        "k_before_n_per_mm": list(before.spring_constants),
+        "k_after_n_per_mm": list(after.spring_constants),
+        "stiffness_pct": stiffness_pct(before, after),
+    }
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    for i, (k0, k1) in enumerate(zip(before.spring_constants, after.spring_constants, strict=True)):
+        print(f"point {i}: k {k0:.3f} -> {k1:.3f} N/mm")
+    print(f"stiffness kept: {result['stiffness_pct']:.1f} %")
     return 0
 
 
@@ -394,6 +421,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="record the first episodes for the rerun viewer (.rrd): images, difference "
         "images, contact energy against tau, pose, action and jaw",
     )
+    p.add_argument(
+        "--probe-csv",
+        metavar="DIR",
+        help="write the stiffness probe of the fruit before its first episode and after its "
+        "last as DIR/before.csv and DIR/after.csv (`dexfruit stiffness` reads them)",
+    )
     _add_episode_options(p, rollout)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument(
@@ -467,6 +500,21 @@ def build_parser() -> argparse.ArgumentParser:
         "enough to commit (default: %(default)s)",
     )
     p.set_defaults(func=_report)
+
+    p = sub.add_parser(
+        "stiffness",
+        help="%% stiffness kept from two probe recordings (a rig's, or the simulator's)",
+        description="Read two probe recordings (CSV with columns point, angle_deg, "
+        "displacement_mm, force_n; angle_deg optional; one or many readings per point) made "
+        "before and after handling, fit k = F / d per point (least squares through the "
+        "origin) and print k per point and the paper's % stiffness kept (mean k after / mean "
+        "k before). `dexfruit rollout --probe-csv DIR` writes the simulator's probe in the "
+        "same format.",
+    )
+    p.add_argument("before", help="probe recording before handling (.csv)")
+    p.add_argument("after", help="probe recording after handling (.csv)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_stiffness)
 
     p = sub.add_parser(
         "reproduce",

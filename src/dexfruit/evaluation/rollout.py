@@ -24,7 +24,7 @@ from dexfruit.evaluation.config import RolloutConfig
 from dexfruit.sim.config import WorldConfig
 from dexfruit.sim.controllers import CONTROLLERS
 from dexfruit.sim.env import PickPlaceEnv
-from dexfruit.sim.probe import stiffness_pct
+from dexfruit.sim.probe import stiffness_pct, write_probe_csv
 from dexfruit.sim.world import FruitWorld
 from dexfruit.tactile import TACTILE_KEYS
 from dexfruit.video import check_video_path, sensor_mosaic, write_video
@@ -82,11 +82,14 @@ def run_rollouts(
     controller=None,
     on_fruit: Callable[[FruitWorld, int], None] | None = None,
     rerun_path: str | Path | None = None,
+    probe_dir: str | Path | None = None,
 ) -> dict:
     """Run the episodes; returns the metrics as a JSON-ready dict.
 
     ``video_path`` films the first ``video_episodes`` episodes; ``rerun_path`` (.rrd)
     records the same episodes for the rerun viewer (`dexfruit.data.rerun_log`).
+    ``probe_dir`` receives the stiffness probe of the first episode's fruit before it
+    (``before.csv``) and of the last episode's after it (``after.csv``).
 
     ``controller``: any object with ``reset(obs, info, rng)`` and ``act(obs, dt)`` to run
     instead of the one `make_controller` makes from the config (e.g. a diagnostic policy).
@@ -143,6 +146,8 @@ def run_rollouts(
         if ep == 0 and on_fruit is not None:
             on_fruit(env.world, 0)
         before = env.initial_probe if config.same_fruit else env.probe()
+        if ep == 0 and probe_dir is not None:
+            write_probe_csv(before, Path(probe_dir) / "before.csv")
         # Each episode's own stream (the expert's manner, a policy's sampling noise) from its
         # own seed, so trials are independent and N episodes from seed K record what N
         # one-episode runs from K, K+1, ... do (how `evaluate` shares trials out).
@@ -184,6 +189,8 @@ def run_rollouts(
             }
         )
         bar.set_postfix(success=np.mean([e["success"] for e in episodes]))
+    if probe_dir is not None:
+        write_probe_csv(after, Path(probe_dir) / "after.csv")
     if on_fruit is not None:
         on_fruit(env.world, config.episodes)
     env.close()
