@@ -8,8 +8,8 @@ import h5py
 import numpy as np
 import pytest
 
+from dexfruit.data.config import HDF5ImportConfig
 from dexfruit.data.hdf5_import import (
-    HDF5ImportConfig,
     HDF5ImportError,
     episode_files,
     gripper_to_unit,

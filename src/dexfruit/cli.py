@@ -10,7 +10,7 @@ from pathlib import Path
 
 from dexfruit import __version__, use_passive_openmp_waiting
 from dexfruit.console import run_command
-from dexfruit.data.config import LeRobotExportConfig
+from dexfruit.data.config import HDF5ImportConfig, LeRobotExportConfig
 from dexfruit.evaluation.config import HELD_OUT_SEED, EvaluateConfig, RolloutConfig
 from dexfruit.options import add_field, add_fields, fields_from_args
 from dexfruit.sim.config import START_SPREAD_MAX, CollectConfig, ScanConfig, WorldConfig
@@ -308,14 +308,9 @@ def _data(args: argparse.Namespace) -> int:
         n = merge_stores(args.inputs, args.out, overwrite=args.overwrite)
         print(f"merged {n} episodes into {args.out}")
     elif args.data_command == "import-hdf5":
-        from dexfruit.data import HDF5ImportConfig, import_hdf5
+        from dexfruit.data import import_hdf5
 
-        config = HDF5ImportConfig(
-            size=args.image_size,
-            every=args.every,
-            gripper_units=args.gripper_units,
-            fruit=args.fruit,
-        )
+        config = HDF5ImportConfig(**fields_from_args(HDF5ImportConfig, args))
         summary = import_hdf5(args.directory, args.out, config, progress=not args.no_progress)
         print(json.dumps(summary, indent=2, default=str))
     elif args.data_command == "export-lerobot":
@@ -697,10 +692,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     d.add_argument("directory")
     d.add_argument("out")
-    d.add_argument("--image-size", type=int, default=224)
-    d.add_argument("--every", type=int, default=1, help="keep every n-th step (30 Hz -> 10 Hz: 3)")
-    d.add_argument("--gripper-units", choices=("auto", "xarm", "unit"), default="auto")
-    d.add_argument("--fruit", default=None)
+    hdf5 = HDF5ImportConfig()
+    add_field(d, hdf5, "size", "--image-size")
+    add_fields(d, hdf5, ("every", "source_hz", "gripper_units", "fruit", "size_class"))
     d.add_argument("--no-progress", action="store_true")
     d = dsub.add_parser(
         "export-lerobot",

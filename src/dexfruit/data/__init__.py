@@ -28,7 +28,7 @@ _LAZY = {
     "EpisodeDataset": "dexfruit.data.sampler",
     "SequenceSampler": "dexfruit.data.sampler",
     "train_val_split": "dexfruit.data.sampler",
-    "HDF5ImportConfig": "dexfruit.data.hdf5_import",
+    "HDF5ImportConfig": "dexfruit.data.config",
     "HDF5ImportError": "dexfruit.data.hdf5_import",
     "import_hdf5": "dexfruit.data.hdf5_import",
     "LeRobotExportConfig": "dexfruit.data.config",

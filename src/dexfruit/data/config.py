@@ -4,6 +4,7 @@ pyarrow and PyAV so that `dexfruit --help` does not load them."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 
 @dataclass(frozen=True)
@@ -25,3 +26,23 @@ class LeRobotExportConfig:
     """The embodiment named in info.json."""
     overwrite: bool = False
     """Replace an existing export."""
+
+
+@dataclass(frozen=True)
+class HDF5ImportConfig:
+    """How recordings are converted; saved in the store's ``import`` attribute."""
+
+    size: int = 224
+    """Side of the square images in the store (the paper's 224; 96 for CPU runs); images
+    are resized with the policy's own resize."""
+    every: int = 1
+    """Keep every n-th step (3 turns the 30 Hz recordings into the paper's 10 Hz)."""
+    source_hz: float = 30.0
+    """Rate at which the recordings were made."""
+    gripper_units: Literal["auto", "xarm", "unit"] = "auto"
+    """"xarm": raw 0-850 with 850 = open; "unit": [0, 1] with 0 = open; "auto": xarm
+    when any value of the file exceeds 1.5."""
+    fruit: str | None = None
+    """Fruit kind of the recordings, if known."""
+    size_class: str | None = None
+    """Fruit size class of the recordings ("small", "medium", "large"), if known."""

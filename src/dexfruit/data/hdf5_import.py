@@ -10,7 +10,7 @@ first sensor frame) with `dexfruit.tactile`, the code training and inference use
 from __future__ import annotations
 
 import re
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Literal
 
@@ -18,6 +18,7 @@ import h5py
 import numpy as np
 from tqdm import tqdm
 
+from dexfruit.data.config import HDF5ImportConfig
 from dexfruit.data.store import EpisodeStore, StoreConfig
 from dexfruit.images import resize_square
 from dexfruit.rotations import matrix_to_rot6d, quat_to_matrix
@@ -38,25 +39,6 @@ _BLOCK = 64
 
 class HDF5ImportError(ValueError):
     """A recording cannot be imported; the message names the file and the key."""
-
-
-@dataclass(frozen=True)
-class HDF5ImportConfig:
-    """How recordings are converted; saved in the store's ``import`` attribute."""
-
-    size: int = 224
-    """Side of the square images in the store (the paper's 224; 96 for CPU runs)."""
-    every: int = 1
-    """Keep every n-th step (3 turns the 30 Hz recordings into the paper's 10 Hz)."""
-    source_hz: float = 30.0
-    """Rate at which the recordings were made."""
-    gripper_units: Literal["auto", "xarm", "unit"] = "auto"
-    """"xarm": raw 0-850 with 850 = open; "unit": [0, 1] with 0 = open; "auto": xarm
-    when any value of the file exceeds 1.5."""
-    fruit: str | None = None
-    """Fruit kind of the recordings, if known."""
-    size_class: str | None = None
-    """Fruit size class of the recordings ("small", "medium", "large"), if known."""
 
 
 def episode_files(directory: str | Path) -> list[Path]:
