@@ -91,7 +91,11 @@ def test_the_robot_interface_knows_the_simulator_only_through_its_adapter() -> N
         if module.startswith("dexfruit.robot") and module != "dexfruit.robot.sim_robot":
             assert not {i for i in imports if i.startswith("dexfruit.sim")}, module
         if module.startswith(("dexfruit.policy", "dexfruit.data", "dexfruit.fruitsplat")):
-            assert not {i for i in imports if i.startswith("dexfruit.robot")}, module
+            assert not {
+                i for i in imports if i.startswith(("dexfruit.robot", "dexfruit.runtime"))
+            }, module
+        if module.startswith("dexfruit.runtime"):  # the loops drive robots, not the world
+            assert not {i for i in imports if i.startswith("dexfruit.sim")}, module
 
 
 def test_no_import_circle_even_inside_functions() -> None:

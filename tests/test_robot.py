@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from dexfruit.cli import main
 from dexfruit.robot.interface import STREAMS, Observation, Robot
 from dexfruit.robot.safety import SafetyConfig, SafetyLayer
 from dexfruit.robot.sim_robot import SimRobot
@@ -15,6 +19,7 @@ from dexfruit.sim.controllers import CONTROLLERS
 from dexfruit.tactile import TACTILE_KEYS
 
 SMALL = WorldConfig(image_size=32, tactile_size=32)
+MODELS = Path(__file__).resolve().parents[1] / "models"
 
 
 class Clock:
@@ -83,7 +88,7 @@ def test_a_stop_holds_the_simulated_robot_where_it_is(robot):
     ("change", "reason"),
     [
         ({"target": [0.0, 0.0, 0.005]}, "outside workspace"),  # below the table margin
-        ({"target": [0.0, 0.0, 0.21]}, "too fast"),  # 60 mm ahead of the measured pose
+        ({"target": [0.0, 0.0, 0.25]}, "too fast"),  # 100 mm ahead of the measured pose
         ({"pressed": True}, "tactile overload"),
         ({"stamp": 99.5}, "stale stream"),  # half a second old
         ({"estop": True}, "e-stop"),
@@ -112,7 +117,7 @@ def test_every_stop_holds_logs_its_reason_and_latches(change: dict, reason: str)
 
 def test_steps_faster_than_the_speed_or_turn_limits_stop() -> None:
     config = SafetyConfig()
-    for step, turn in ((np.array([0.03, 0, 0]), 0.0), (np.zeros(3), 0.3)):
+    for step, turn in ((np.array([0.06, 0, 0]), 0.0), (np.zeros(3), 0.3)):
         safety = SafetyLayer(config)
         safety.check(POSE, _observation(POSE), now=100.0)
         target = POSE.copy()
@@ -137,3 +142,17 @@ def test_a_target_within_the_limits_passes_with_its_jaw_clipped(offset, jaw) -> 
     assert safety.stop is None
     np.testing.assert_allclose(sent[:9], target[:9])
     assert sent[9] == np.clip(jaw, 0.0, 1.0)
+
+
+def test_deploy_runs_the_shipped_policy_on_the_simulated_robot(capsys) -> None:
+    """The hardware's loop, end to end on the simulator: 10 Hz ticks on the wall clock, the
+    next chunk computed while the current one runs, every target through the safety
+    layer. The shipped switch places the medium strawberry of seed 1000 (its guard's)."""
+    argv = ["deploy", "--checkpoint", str(MODELS / "strawberry" / "dexfruit"), "--robot", "sim"]
+    argv += ["--episodes", "1", "--seed", "1000", "--json", "--no-progress"]
+    assert main(argv) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["ticks"] > 20 and report["safety_stops"] == []
+    assert report["success_rate"] == 1.0
+    for key in ("missed_ticks", "max_latency_ms", "tick_lateness_ms"):
+        assert key in report

@@ -13,6 +13,7 @@ from dexfruit.console import run_command
 from dexfruit.data.config import HDF5ImportConfig, LeRobotExportConfig
 from dexfruit.evaluation.config import HELD_OUT_SEED, EvaluateConfig, RolloutConfig
 from dexfruit.options import add_field, add_fields, fields_from_args
+from dexfruit.runtime.config import DeployConfig
 from dexfruit.sim.config import START_SPREAD_MAX, CollectConfig, ScanConfig, WorldConfig
 from dexfruit.tactile import GAIN
 
@@ -88,6 +89,33 @@ def _stiffness(args: argparse.Namespace) -> int:
     for i, (k0, k1) in enumerate(zip(before.spring_constants, after.spring_constants, strict=True)):
         print(f"point {i}: k {k0:.3f} -> {k1:.3f} N/mm")
     print(f"stiffness kept: {result['stiffness_pct']:.1f} %")
+    return 0
+
+
+def _deploy(args: argparse.Namespace) -> int:
+    from dexfruit.policy import Policy
+    from dexfruit.robot.sim_robot import SimRobot
+    from dexfruit.runtime.deploy import DeployConfig, deploy
+
+    config = DeployConfig(**fields_from_args(DeployConfig, args))
+    policy = Policy.load(args.checkpoint, device=args.device)
+    world = WorldConfig(image_size=args.image_size, tactile_size=args.tactile_size)
+    robot = SimRobot(fruit=args.fruit, size=args.size, world=world)
+    robot.connect()
+    try:
+        report = deploy(robot, policy, config, progress=not args.no_progress)
+    finally:
+        robot.disconnect()
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    stops = ", ".join(s["reason"] for s in report["safety_stops"]) or "none"
+    print(
+        f"{len(report['episodes'])} episodes, {report['ticks']} ticks, "
+        f"{report['missed_ticks']} missed; chunk latency median "
+        f"{report['median_latency_ms']:.0f} ms, max {report['max_latency_ms']:.0f} ms; "
+        f"safety stops: {stops}; success {report['success_rate']:.0%}"
+    )
     return 0
 
 
@@ -495,6 +523,28 @@ def build_parser() -> argparse.ArgumentParser:
         "enough to commit (default: %(default)s)",
     )
     p.set_defaults(func=_report)
+
+    p = sub.add_parser(
+        "deploy",
+        help="run a trained policy on a robot at 10 Hz, with overlapped inference and safety",
+        description="The policy loop the hardware uses: each tick reads an observation, sends "
+        "the planned action through the safety layer (workspace box, speed, acceleration and "
+        "turn limits, tactile overload, stale streams, e-stop; a stop holds the arm) and "
+        "sleeps to the next deadline, while the next chunk is computed in a worker thread. "
+        "--robot sim is the simulated world; the xArm adapter is not built yet (#20). "
+        "docs/hardware.md has the safety defaults.",
+    )
+    p.add_argument("--checkpoint", required=True, metavar="RUN_DIR", help="policy to run")
+    p.add_argument("--robot", choices=("sim",), default="sim", help="the robot to drive")
+    deploy_config = DeployConfig()
+    add_fields(p, deploy_config, ("episodes", "seed", "max_ticks"))
+    add_field(p, RolloutConfig(), "device")
+    add_field(p, RolloutConfig(), "fruit", choices=FRUITS, note="(--robot sim)")
+    add_field(p, RolloutConfig(), "size", choices=SIZES, note="(--robot sim)")
+    add_fields(p, RolloutConfig(), ("image_size", "tactile_size"), doc_from=WorldConfig)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.set_defaults(func=_deploy)
 
     p = sub.add_parser(
         "stiffness",

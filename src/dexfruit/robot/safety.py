@@ -6,9 +6,8 @@ or pose stream, or the e-stop *stops* the robot: it holds where it is (the measu
 its target; an overload also opens the jaw), the stop is logged with its reason, and it
 stays stopped until `reset` (the next episode). The jaw command is clipped to its limits.
 
-The defaults come from 80 expert demonstrations of the simulated world (docs/hardware.md):
-the expert's targets lie at most 30 mm from the measured pose and move at most 16 mm per
-tick; its holds reach a contact energy of 1 800 (99th percentile of steps).
+The defaults sit above what the expert and the shipped policies do in the simulated world
+(docs/hardware.md has the measurements), so a working policy is never stopped by them.
 """
 
 from __future__ import annotations
@@ -37,23 +36,24 @@ class SafetyConfig:
     own lab's: it must keep the fingers off the table and the arm clear of fixtures."""
     workspace_high: tuple[float, float, float] = (0.35, 0.2, 0.35)
     """Highest tool-centre target (m)."""
-    max_speed: float = 0.25
+    max_speed: float = 0.5
     """Fastest target motion (m/s): a target may move at most max_speed / control_hz per
-    tick from the last one sent (the expert moves 16 mm per tick at most)."""
-    max_accel: float = 3.0
+    tick from the last one sent (the expert moves at most 16 mm per tick, the shipped
+    strawberry policy 27 mm)."""
+    max_accel: float = 5.0
     """Largest change of that motion (m/s^2): the step may change by max_accel /
     control_hz^2 per tick."""
     max_angular_speed: float = 2.0
     """Fastest turn of the target orientation (rad/s)."""
-    max_lead: float = 0.05
+    max_lead: float = 0.08
     """Farthest a target may lie from the measured tool position (m); the expert's lie
     within 30 mm."""
     gripper_limits: tuple[float, float] = (0.0, 1.0)
     """Jaw commands are clipped to this range (0 open, 1 closed)."""
-    overload_energy: float = 6000.0
+    overload_energy: float = 12000.0
     """Contact energy (`dexfruit.tactile`, tau = 500) above which either sensor is
-    overloaded: the jaw opens and the arm holds. Expert holds stay below 1 800 on 99 % of
-    steps."""
+    overloaded: the jaw opens and the arm holds. The highest holds seen: the expert 4 800
+    (large strawberries), the fixed-width grasp 5 800, the shipped strawberry policy 7 000."""
     max_age: float = 0.25
     """Oldest a camera frame or pose reading may be (s) when a target is computed from it."""
 
