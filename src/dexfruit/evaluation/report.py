@@ -256,7 +256,10 @@ def _figures(evaluations: list[Evaluation], out: Path) -> list[str]:
     stiff.set_ylim(0, 110)
     worst = max((e.summary["bruise_pct"] or 0.0 for e in evaluations), default=0.0)
     bruise.set_ylim(0, max(0.5, 1.25 * worst))  # an undamaged row still reads as 0
-    stiff.legend(fontsize=7, loc="lower right")
+    for ax in (stiff, bruise):  # blackberries alone have no stiffness bars to name
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7, loc="lower right" if ax is stiff else "upper right")
+            break
     fig.tight_layout()
     names.append("damage.png")
     fig.savefig(out / names[1], dpi=110)
