@@ -30,7 +30,7 @@ SHIPPED = {
     "strawberry/vision": (2, 2, 1),  # lifted 2, placed 2
     "strawberry/vision_touch": (2, 2, 1),  # lifted 2, placed 2
     "tomato/dexfruit": (4, 3, 2),  # lifted 3, placed 3 of seeds 1000-1003
-    "blackberry/dexfruit": (4, 4, 3),  # lifted 4, placed 4 of seeds 1000-1003 (learned gate)
+    "blackberry/dexfruit": (4, 4, 3),  # lifted 4, placed 4 of seeds 1000-1003
     "blackberry/touch": (2, 2, 1),  # lifted 2, placed 2 of seeds 1000-1001
     "blackberry/vision": (2, 2, 1),  # lifted 2, placed 2
     "blackberry/vision_touch": (2, 2, 1),  # lifted 2, placed 2
