@@ -20,7 +20,7 @@ encode). A LeRobot user recomputes the tactile difference per frame with
 `dexfruit.tactile.difference_image(frame, reference)`, exactly as DexFruit's own policies do.
 
 Written with pyarrow and PyAV because LeRobot itself does not install beside our pins
-(it pins its own torch); `tests/test_lerobot.py` checks the layout against LeRobot's rules.
+(it pins its own torch); `tests/test_exchange.py` checks the layout against LeRobot's rules.
 The export is built in a temporary folder and renamed into place: an interrupted export
 leaves nothing half-written.
 """
