@@ -96,6 +96,42 @@ def test_the_robot_interface_knows_the_simulator_only_through_its_adapter() -> N
             }, module
         if module.startswith("dexfruit.runtime"):  # the loops drive robots, not the world
             assert not {i for i in imports if i.startswith("dexfruit.sim")}, module
+    # the policy server loads a policy; its client, on a robot PC without a GPU, needs none
+    assert {i for i in graph["dexfruit.runtime.server"] if i.startswith("dexfruit.policy")}
+    assert not {
+        i for i in graph["dexfruit.runtime.policy_client"] if i.startswith("dexfruit.policy")
+    }
+    # recording writes the episode store through the robot interface, like `collect`
+    assert {"dexfruit.data.store", "dexfruit.robot.interface"} <= graph["dexfruit.runtime.record"]
+
+
+HARDWARE_STAYS_LIGHT = """
+import sys
+import dexfruit.robot.cameras, dexfruit.robot.teleop
+heavy = ("torch", "mujoco", "dexfruit.sim", "dexfruit.policy")
+print(",".join(sorted(m for m in heavy if m in sys.modules)))
+"""
+
+
+def test_the_cameras_and_teleoperators_load_no_torch_simulator_or_policy() -> None:
+    """They run on the robot PC beside the arm, which may have neither a GPU nor MuJoCo."""
+    done = subprocess.run(
+        [sys.executable, "-c", HARDWARE_STAYS_LIGHT], capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "", f"the hardware modules import {done.stdout.strip()}"
+
+
+def test_the_xarm_adapter_knows_neither_the_simulator_nor_the_policy() -> None:
+    """The hardware adapter talks only to the robot interface, the safety config, the shared
+    image resize and the SDK: what runs on the robot PC when the policy runs elsewhere."""
+    banned = ("dexfruit.sim", "dexfruit.policy")
+    assert not {i for i in _graph()["dexfruit.robot.xarm"] if i.startswith(banned)}
+    loaded = "import sys, dexfruit.robot.xarm; print(','.join(sys.modules))"
+    done = subprocess.run([sys.executable, "-c", loaded], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    modules = done.stdout.strip().split(",")  # what it loads, transitively
+    assert not [m for m in modules if m.startswith(banned)]
 
 
 def test_no_import_circle_even_inside_functions() -> None:

@@ -144,7 +144,7 @@ def test_a_target_within_the_limits_passes_with_its_jaw_clipped(offset, jaw) -> 
     assert sent[9] == np.clip(jaw, 0.0, 1.0)
 
 
-def test_deploy_runs_the_shipped_policy_on_the_simulated_robot(capsys) -> None:
+def test_deploy_runs_the_shipped_policy_on_the_simulated_robot(capsys, tmp_path) -> None:
     """The hardware's loop, end to end on the simulator: 10 Hz ticks on the wall clock, the
     next chunk computed while the current one runs, every target through the safety
     layer. The loop runs on the wall clock, so which chunk lands when varies from run to run:
@@ -152,9 +152,15 @@ def test_deploy_runs_the_shipped_policy_on_the_simulated_robot(capsys) -> None:
     stopped it in some runs; docs/hardware.md), never run on unsafely."""
     argv = ["deploy", "--checkpoint", str(MODELS / "strawberry" / "dexfruit"), "--robot", "sim"]
     argv += ["--episodes", "1", "--seed", "1000", "--json", "--no-progress"]
-    assert main(argv) == 0
+    assert main([*argv, "--rerun", str(tmp_path / "deploy.rrd")]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["ticks"] > 20
+    from rerun.chunk import RrdReader
+
+    rows: dict[str, int] = {}  # every tick recorded: what it saw and the target it sent
+    for chunk in RrdReader(tmp_path / "deploy.rrd").stream():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    assert rows["/camera/wrist"] == rows["/gripper/command"] == report["ticks"]
     stops = report["safety_stops"]
     assert report["success_rate"] == 1.0 or (stops and stops[0]["reason"] in STOP_REASONS)
     for key in ("missed_ticks", "max_latency_ms", "tick_lateness_ms"):

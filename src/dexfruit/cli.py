@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from dataclasses import replace
@@ -13,7 +14,9 @@ from dexfruit.console import run_command
 from dexfruit.data.config import HDF5ImportConfig, LeRobotExportConfig
 from dexfruit.evaluation.config import HELD_OUT_SEED, EvaluateConfig, RolloutConfig
 from dexfruit.options import add_field, add_fields, fields_from_args
-from dexfruit.runtime.config import DeployConfig
+from dexfruit.robot.config import XArmConfig
+from dexfruit.robot.safety import SafetyConfig
+from dexfruit.runtime.config import DeployConfig, RecordConfig, ServeConfig
 from dexfruit.sim.config import START_SPREAD_MAX, CollectConfig, ScanConfig, WorldConfig
 from dexfruit.tactile import GAIN
 
@@ -92,18 +95,129 @@ def _stiffness(args: argparse.Namespace) -> int:
     return 0
 
 
-def _deploy(args: argparse.Namespace) -> int:
-    from dexfruit.policy import Policy
+def _deploy_robot(args: argparse.Namespace):
+    """The robot `deploy` drives (`--robot`), not yet connected."""
+    if args.robot == "xarm":
+        from dexfruit.robot.cameras import make_camera
+        from dexfruit.robot.xarm import XArmRobot
+
+        streams = ("wrist_camera", "tactile_left", "tactile_right")
+        missing = ["--" + name.replace("_", "-") for name in streams if getattr(args, name) is None]
+        if missing:
+            raise ValueError(f"--robot xarm needs {' and '.join(missing)} ({CAMERA_SOURCES})")
+        return XArmRobot(
+            make_camera(args.wrist_camera),
+            make_camera(args.tactile_left, tactile=True),
+            make_camera(args.tactile_right, tactile=True),
+            config=XArmConfig(**fields_from_args(XArmConfig, args)),
+            safety=_safety_config(args),
+            echo=lambda line: print(line, file=sys.stderr),
+        )
     from dexfruit.robot.sim_robot import SimRobot
+
+    world = WorldConfig(image_size=args.image_size, tactile_size=args.tactile_size)
+    return SimRobot(fruit=args.fruit, size=args.size, world=world)
+
+
+def _deploy_policy(args: argparse.Namespace):
+    """What `deploy` asks for action chunks: a `Policy` loaded here, or the one a policy
+    server answers for (`--policy-server`)."""
+    if args.policy_server:
+        from dexfruit.runtime.policy_client import RemotePolicy
+        from dexfruit.runtime.server import read_token
+
+        token = read_token(args.token_file) if args.token_file else None
+        return RemotePolicy(args.policy_server, token=token)
+    from dexfruit.policy import Policy
+
+    return Policy.load(args.checkpoint, device=args.device)
+
+
+CAMERA_SOURCES = "an OpenCV index, a /dev/video path, a video file, or realsense[:SERIAL]"
+
+
+def _safety_config(args: argparse.Namespace) -> SafetyConfig:
+    return SafetyConfig(**fields_from_args(SafetyConfig, args))
+
+
+@contextlib.contextmanager
+def _keyboard_estop(safety, stream=None):
+    """While the block runs, space presses ``safety``'s e-stop (the arm holds for the rest
+    of the episode) and q presses it and ends the run as Ctrl-C does; on a terminal a key
+    acts at once (cbreak mode, restored after), otherwise each line read does."""
+    import _thread
+    import os
+    import threading
+
+    stream = stream or sys.stdin
+    tty_fd = stream.fileno() if stream.isatty() else None
+
+    def read() -> str:
+        if tty_fd is None:
+            return stream.readline()
+        return os.read(tty_fd, 1).decode(errors="replace")
+
+    def watch() -> None:
+        try:
+            while key := read()[:1].lower():  # "" at the end of the input
+                if key in (" ", "q"):
+                    safety.emergency_stop()
+                    print("e-stop: holding the arm", file=sys.stderr)
+                if key == "q":
+                    _thread.interrupt_main()
+        except (OSError, ValueError) as err:  # no readable stdin (a service, a test)
+            print(f"e-stop keys unavailable ({err}): use the arm's button", file=sys.stderr)
+
+    saved = None
+    if tty_fd is not None:
+        import termios
+        import tty
+
+        saved = termios.tcgetattr(tty_fd)
+        tty.setcbreak(tty_fd)
+    threading.Thread(target=watch, name="e-stop keys", daemon=True).start()
+    print("e-stop: space holds the arm, q stops the run", file=sys.stderr)
+    try:
+        yield
+    finally:
+        if saved is not None:
+            termios.tcsetattr(tty_fd, termios.TCSADRAIN, saved)
+
+
+def _hardware(args: argparse.Namespace) -> int:
+    from dexfruit.robot.check import format_check, hardware_check
+
+    report = hardware_check(args.ip)
+    print(json.dumps(report, indent=2) if args.json else format_check(report))
+    return 0 if report["ready"] else 1
+
+
+def _serve(args: argparse.Namespace) -> int:
+    from dexfruit.runtime.server import serve
+
+    config = ServeConfig(**fields_from_args(ServeConfig, args))
+    return serve(args.checkpoint, config, device=args.device)
+
+
+def _deploy(args: argparse.Namespace) -> int:
+    from dexfruit.robot.safety import SafetyLayer
     from dexfruit.runtime.deploy import DeployConfig, deploy
 
-    config = DeployConfig(**fields_from_args(DeployConfig, args))
-    policy = Policy.load(args.checkpoint, device=args.device)
-    world = WorldConfig(image_size=args.image_size, tactile_size=args.tactile_size)
-    robot = SimRobot(fruit=args.fruit, size=args.size, world=world)
+    config = DeployConfig(**fields_from_args(DeployConfig, args), safety=_safety_config(args))
+    policy = _deploy_policy(args)
+    robot = _deploy_robot(args)
+    safety = SafetyLayer(config.safety, robot.control_hz)
     robot.connect()
-    try:
-        report = deploy(robot, policy, config, progress=not args.no_progress)
+    try:  # on hardware a key e-stops; Ctrl-C (or q) ends here: disconnect stops the arm
+        with _keyboard_estop(safety) if args.robot == "xarm" else contextlib.nullcontext():
+            report = deploy(
+                robot,
+                policy,
+                config,
+                progress=not args.no_progress,
+                safety=safety,
+                rerun_path=args.rerun,
+            )
     finally:
         robot.disconnect()
     if args.json:
@@ -115,6 +229,54 @@ def _deploy(args: argparse.Namespace) -> int:
         f"{report['missed_ticks']} missed; chunk latency median "
         f"{report['median_latency_ms']:.0f} ms, max {report['max_latency_ms']:.0f} ms; "
         f"safety stops: {stops}; success {report['success_rate']:.0%}"
+    )
+    return 0
+
+
+def _expert_teleop(robot, seed: int):
+    """The simulated expert as the operator of a connected `SimRobot` (`--teleop expert`):
+    a recording that needs no person, to try the command and to test it."""
+    import numpy as np
+
+    from dexfruit.robot.teleop import ScriptedTeleop
+    from dexfruit.sim.controllers import expert
+
+    catalogue = robot.env.world.catalogue
+    controller = expert(catalogue, catalogue.fruit(robot.fruit))
+    rng, dt = np.random.default_rng(seed), 1.0 / robot.control_hz
+    return ScriptedTeleop(
+        lambda obs: controller.act(obs.as_policy_input(), dt),
+        lambda obs: controller.reset(obs.as_policy_input(), robot.info, rng),
+    )
+
+
+def _record(args: argparse.Namespace) -> int:
+    from dexfruit.robot.teleop import KeyboardTeleop, SpaceMouseTeleop
+    from dexfruit.runtime.record import record
+
+    if args.teleop == "expert" and args.robot != "sim":
+        raise ValueError("--teleop expert is the simulated expert: it needs --robot sim")
+    config = RecordConfig(**fields_from_args(RecordConfig, args), safety=_safety_config(args))
+    robot = _deploy_robot(args)
+    teleop = {"keyboard": KeyboardTeleop, "spacemouse": SpaceMouseTeleop}.get(args.teleop)
+    with contextlib.ExitStack() as stack:  # Ctrl-C ends here too: the arm is disconnected
+        if teleop is not None:
+            teleop = teleop() if args.teleop == "keyboard" else teleop(control_hz=robot.control_hz)
+            teleop.connect()  # before the arm: a missing device stops nothing that moves
+            stack.callback(teleop.disconnect)
+        robot.connect()
+        stack.callback(robot.disconnect)
+        if teleop is None:
+            teleop = _expert_teleop(robot, config.seed)
+        summary = record(robot, teleop, args.out, config)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return 0
+    stops = ", ".join(s["reason"] for s in summary["safety_stops"]) or "none"
+    print(
+        f"{summary['kept']} episodes stored this run, {summary['not_stored']} not stored; "
+        f"{summary['episodes']} episodes ({summary['frames']} frames) in {summary['path']}; "
+        f"safety stops: {stops}"
     )
     return 0
 
@@ -289,7 +451,7 @@ def _train(args: argparse.Namespace) -> int:
 def _export_policy(args: argparse.Namespace) -> int:
     from dexfruit.policy.checkpoint import export_policy
 
-    out = export_policy(args.checkpoint, args.out)
+    out = export_policy(args.checkpoint, args.out, half=args.half)
     size = sum(f.stat().st_size for f in out.iterdir() if f.is_file())
     print(f"policy written to {out}/ ({size / 1e6:.1f} MB)")
     return 0
@@ -416,6 +578,26 @@ def _add_episode_options(p: argparse.ArgumentParser, config: RolloutConfig | Col
     )
 
 
+def _add_robot_options(p: argparse.ArgumentParser) -> None:
+    """--robot and what `_deploy_robot` builds it from (the xArm, its cameras, the safety
+    limits; the simulated fruit), for every command that drives a robot."""
+    p.add_argument("--robot", choices=("sim", "xarm"), default="sim", help="the robot to drive")
+    xarm = p.add_argument_group("the xArm (--robot xarm)")
+    add_field(xarm, XArmConfig, "ip", "--xarm-ip")
+    add_field(xarm, XArmConfig, "mode", "--xarm-mode")
+    add_field(xarm, XArmConfig, "speed", "--xarm-speed", metavar="MM_S")
+    add_field(xarm, XArmConfig, "start_pose", nargs=6, metavar=("X", "Y", "Z", "R", "P", "Y"))
+    add_field(xarm, XArmConfig, "dry_run")
+    for name in ("wrist_camera", "tactile_left", "tactile_right"):
+        xarm.add_argument("--" + name.replace("_", "-"), metavar="SOURCE", help=CAMERA_SOURCES)
+    limits = p.add_argument_group("safety limits (SafetyConfig; also the xArm controller's)")
+    for name in ("workspace_low", "workspace_high"):
+        add_field(limits, SafetyConfig, name, metavar=("X", "Y", "Z"))
+    add_fields(limits, SafetyConfig, ("max_speed", "overload_energy"))
+    add_field(p, RolloutConfig(), "fruit", choices=FRUITS, note="(--robot sim)")
+    add_field(p, RolloutConfig(), "size", choices=SIZES, note="(--robot sim)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="dexfruit",
@@ -531,20 +713,78 @@ def build_parser() -> argparse.ArgumentParser:
         "the planned action through the safety layer (workspace box, speed, acceleration and "
         "turn limits, tactile overload, stale streams, e-stop; a stop holds the arm) and "
         "sleeps to the next deadline, while the next chunk is computed in a worker thread. "
-        "--robot sim is the simulated world; the xArm adapter is not built yet (#20). "
-        "docs/hardware.md has the safety defaults.",
+        "--robot sim is the simulated world, --robot xarm the xArm7 with its cameras (try "
+        "--dry-run first; space e-stops, q or Ctrl-C stops the run). docs/hardware.md has the "
+        "safety defaults and the first-run checklist.",
     )
-    p.add_argument("--checkpoint", required=True, metavar="RUN_DIR", help="policy to run")
-    p.add_argument("--robot", choices=("sim",), default="sim", help="the robot to drive")
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--checkpoint", metavar="RUN_DIR", help="policy to run here")
+    source.add_argument(
+        "--policy-server",
+        metavar="HOST:PORT",
+        help="ask a `dexfruit serve` (e.g. on a GPU box) for the chunks instead",
+    )
+    add_field(p, ServeConfig, "token_file", metavar="FILE", note="(--policy-server)")
     deploy_config = DeployConfig()
     add_fields(p, deploy_config, ("episodes", "seed", "max_ticks"))
+    _add_robot_options(p)
     add_field(p, RolloutConfig(), "device")
-    add_field(p, RolloutConfig(), "fruit", choices=FRUITS, note="(--robot sim)")
-    add_field(p, RolloutConfig(), "size", choices=SIZES, note="(--robot sim)")
     add_fields(p, RolloutConfig(), ("image_size", "tactile_size"), doc_from=WorldConfig)
+    p.add_argument(
+        "--rerun",
+        metavar="OUT.rrd",
+        help="record every tick (cameras, tactile difference and energy, pose, the target "
+        "sent) for the rerun viewer",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=_deploy)
+
+    p = sub.add_parser(
+        "record",
+        help="record teleoperated demonstrations on a robot into an episode store",
+        description="Teleoperate a robot at 10 Hz and store each episode in the zarr "
+        "episode store `dexfruit collect` writes (same keys and image sizes; re-running with "
+        "the same --out appends). Every target goes through the safety layer; each stored "
+        "action is the target actually sent; the tactile references are taken at each "
+        "episode's start. Keys: Enter starts an episode and stops it (kept), Backspace or x "
+        "discards it, Esc or Q quits (an episode in progress is discarded); w/s a/d r/f "
+        "move the tool in x/y/z, q/e turn it, space or c closes the jaw, o opens it. "
+        "docs/hardware.md has the SpaceMouse set-up.",
+    )
+    _add_robot_options(p)
+    p.add_argument(
+        "--teleop",
+        choices=("keyboard", "spacemouse", "expert"),
+        default="keyboard",
+        help="who drives: the keyboard, a SpaceMouse (episode keys on the keyboard), or "
+        "expert: the simulated expert, no person needed (--robot sim only) "
+        "(default: %(default)s)",
+    )
+    p.add_argument("--out", required=True, help="store path, e.g. data/strawberry-teleop.zarr")
+    add_fields(
+        p,
+        RecordConfig(),
+        ("episodes", "seed", "max_ticks", "image_size", "tactile_size", "keep_failed"),
+    )
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=_record)
+
+    p = sub.add_parser(
+        "serve",
+        help="answer `deploy --policy-server` with a policy's action chunks (for a GPU box)",
+        description="Serve a trained policy to a robot PC without a GPU: `dexfruit deploy "
+        "--policy-server HOST:PORT` on the robot PC sends observation windows and gets action "
+        "chunks back, over TCP in length-prefixed frames (JSON header and numpy .npz body, "
+        "never pickle). Listens on 127.0.0.1 unless --host says otherwise: reach it through "
+        "an SSH tunnel, or give --token-file. docs/hardware.md has the protocol.",
+    )
+    p.add_argument("--checkpoint", required=True, metavar="RUN_DIR", help="policy to serve")
+    add_field(p, RolloutConfig(), "device")
+    add_fields(p, ServeConfig, ("host", "port"))
+    add_field(p, ServeConfig, "token_file", metavar="FILE")
+    add_fields(p, ServeConfig, ("max_message_mb", "read_timeout_s"))
+    p.set_defaults(func=_serve)
 
     p = sub.add_parser(
         "stiffness",
@@ -677,6 +917,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("checkpoint", help="a `dexfruit train` run directory or a checkpoint")
     p.add_argument("out", help="destination folder")
+    p.add_argument(
+        "--half",
+        action="store_true",
+        help="store the weights as float16 (half the size; loaded back as float32)",
+    )
     p.set_defaults(func=_export_policy)
 
     p = sub.add_parser(
@@ -812,6 +1057,23 @@ def build_parser() -> argparse.ArgumentParser:
     add_field(p, ScanConfig, "image_size")
     p.add_argument("--out", required=True, help="output directory")
     p.set_defaults(func=_scan)
+
+    p = sub.add_parser(
+        "hardware", help="the rig's devices: which cameras, RealSense, SpaceMouse and xArm answer"
+    )
+    hsub = p.add_subparsers(dest="hardware_command", required=True, metavar="TOOL")
+    h = hsub.add_parser(
+        "check",
+        help="list the devices this machine reaches and say what is missing (nothing moves)",
+        description="Open every /dev/video* node with OpenCV (V4L2) and read a frame, list "
+        "RealSense serial numbers, try importing pyspacemouse and, given --xarm-ip, connect to "
+        "the xArm for its firmware version and error codes (nothing is sent that moves or "
+        "enables it). Exit code 0 when a camera answers and, if asked, the xArm did; 1 "
+        "otherwise.",
+    )
+    add_field(h, XArmConfig, "ip", "--xarm-ip", default=None, note="Give it to check the arm.")
+    h.add_argument("--json", action="store_true", help="print one JSON object")
+    h.set_defaults(func=_hardware)
 
     p = sub.add_parser(
         "snapshot",

@@ -42,8 +42,9 @@ def field_docs(cls: type) -> dict[str, str]:
 
 
 def _value_type(hint: Any) -> tuple[Any, bool, bool, tuple | None]:
-    """(element type, optional, sequence, choices) of a field's annotation; a ``Literal``
-    gives its values as the choices."""
+    """(element type, optional, sequence, choices) of a field's annotation: sequence is True
+    for ``tuple[X, ...]``, the length for ``tuple[X, X, X]``; a ``Literal`` gives its values
+    as the choices."""
     optional = False
     if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
         args = [a for a in typing.get_args(hint) if a is not type(None)]
@@ -53,9 +54,11 @@ def _value_type(hint: Any) -> tuple[Any, bool, bool, tuple | None]:
         hint = args[0]
     if typing.get_origin(hint) is tuple:
         args = typing.get_args(hint)
-        if len(args) != 2 or args[1] is not Ellipsis:
-            raise TypeError(f"only tuple[X, ...] fields become options, not {hint}")
-        return args[0], optional, True, None
+        if len(args) == 2 and args[1] is Ellipsis:
+            return args[0], optional, True, None
+        if len(set(args)) != 1:
+            raise TypeError(f"only tuple[X, ...] and tuple[X, X] fields become options: {hint}")
+        return args[0], optional, len(args), None
     if typing.get_origin(hint) is typing.Literal:
         values = typing.get_args(hint)
         return type(values[0]), optional, False, values
@@ -104,7 +107,7 @@ def add_field(
         options["type"] = value_type
         options["default"] = default
         if sequence:
-            options["nargs"] = "+"
+            options["nargs"] = "+" if sequence is True else sequence
             options["default"] = None if not default else list(default)
     options.update(kwargs)
     shown = options["default"]

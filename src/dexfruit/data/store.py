@@ -97,7 +97,7 @@ class StoreConfig:
     """Side of the square DenseTact images (px)."""
     control_hz: float = 10.0
     """Rate of the recorded steps (the paper collects and runs at ~10 Hz)."""
-    source: Literal["sim", "hdf5-import", "lerobot-import"] = "sim"
+    source: Literal["sim", "hdf5-import", "lerobot-import", "teleop"] = "sim"
     """Where the episodes came from."""
     fruit: str | None = None
     """Fruit kind of every episode, or None when mixed/unknown (see per-episode info)."""

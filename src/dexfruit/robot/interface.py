@@ -83,6 +83,39 @@ class Robot(Protocol):
     def disconnect(self) -> None: ...
 
 
+class StaleFrameError(RuntimeError):
+    """A camera's newest frame is older than the caller allows: act on nothing rather than
+    on an old picture."""
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One camera image and when it was captured."""
+
+    image: np.ndarray
+    """(H, W, 3) uint8 RGB."""
+    stamp: float
+    """Capture time (s, `time.monotonic`'s clock)."""
+
+
+@runtime_checkable
+class Camera(Protocol):
+    """A camera, shaped like LeRobot's: `read` waits for the next frame, `read_latest`
+    returns the newest one at once and raises `StaleFrameError` when it is older than
+    ``max_age`` seconds."""
+
+    @property
+    def is_connected(self) -> bool: ...
+
+    def connect(self) -> None: ...
+
+    def read(self) -> Frame: ...
+
+    def read_latest(self, max_age: float) -> Frame: ...
+
+    def disconnect(self) -> None: ...
+
+
 @runtime_checkable
 class Teleoperator(Protocol):
     """A person's (or a scripted stand-in's) commands: the next 10-D target, or None when

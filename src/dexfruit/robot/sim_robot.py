@@ -18,8 +18,11 @@ from dexfruit.tactile import TACTILE_KEYS, reference_key
 
 
 class SimRobot:
-    """`Robot` on `PickPlaceEnv`: a new fruit per episode (``same_fruit`` regrasps one),
-    frames stamped when the world rendered them on ``clock``."""
+    """`Robot` on `PickPlaceEnv`: a new fruit per episode (``same_fruit`` regrasps one).
+
+    Observations are stamped when they are read, on ``clock``: the simulated world stands
+    still between steps, so what it rendered at its last step is what it shows now (a slow
+    first chunk must not read as a stale camera)."""
 
     def __init__(
         self,
@@ -40,7 +43,6 @@ class SimRobot:
         self.done = False
         """Whether the episode ended (placed, dropped or out of steps)."""
         self._obs: dict[str, np.ndarray] | None = None
-        self._stamp = 0.0
 
     @property
     def is_connected(self) -> bool:
@@ -63,7 +65,7 @@ class SimRobot:
 
     def start_episode(self, seed: int | None = None) -> Observation:
         self._obs, self.info = self._require().reset(seed=seed)
-        self._stamp, self.done = self.clock(), False
+        self.done = False
         return self.get_observation()
 
     def get_observation(self) -> Observation:
@@ -75,14 +77,13 @@ class SimRobot:
             tactile={key: obs[key] for key in TACTILE_KEYS},
             references={key: obs[reference_key(key)] for key in TACTILE_KEYS},
             pose=obs["pose"].astype(np.float64),
-            stamps=dict.fromkeys(STREAMS, self._stamp),
+            stamps=dict.fromkeys(STREAMS, self.clock()),
         )
 
     def send_action(self, action: np.ndarray) -> np.ndarray:
         env = self._require()
         position, rotation, gripper = env.validate_action(action)
         self._obs, _, terminated, truncated, self.info = env.step(action)
-        self._stamp = self.clock()
         self.done = bool(terminated or truncated)
         return np.concatenate([position, matrix_to_rot6d(rotation), [gripper]])
 

@@ -17,6 +17,7 @@ import time
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -40,22 +41,38 @@ class _Plan:
 
 
 def deploy(
-    robot: Robot, policy: Any, config: DeployConfig | None = None, progress: bool = True
+    robot: Robot,
+    policy: Any,
+    config: DeployConfig | None = None,
+    progress: bool = True,
+    safety: SafetyLayer | None = None,
+    rerun_path: str | Path | None = None,
 ) -> dict[str, Any]:
     """Run ``config.episodes`` episodes of ``policy`` (a `dexfruit.policy.Policy`) on a
     connected ``robot``; returns the loop's timing, the safety stops and, on a simulated
-    robot, the success rate."""
+    robot, the success rate. ``safety`` is a layer the caller holds (to press its e-stop
+    from another thread); by default one is made from ``config.safety``. ``rerun_path``
+    (.rrd) records every tick, the observation and the target actually sent, for the rerun
+    viewer (`dexfruit.data.rerun_log`, the recording of `rollout` and `data view`)."""
     config = config or DeployConfig()
     period = 1.0 / robot.control_hz
-    safety = SafetyLayer(config.safety, robot.control_hz)
+    if safety is None:
+        safety = SafetyLayer(config.safety, robot.control_hz)
     n_obs = policy.config.n_obs_steps
     episodes, latencies, lateness = [], [], []
+    rerun = None
+    if rerun_path is not None:  # the name is checked before the robot moves
+        from dexfruit.data.rerun_log import RerunLog  # the recording SDK only when asked
+
+        rerun = RerunLog(rerun_path, f"deploy-{config.seed}", robot.control_hz)
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy") as worker:
         for k in tqdm(range(config.episodes), desc="deploy", unit="ep", disable=not progress):
             seed = config.seed + k
             safety.reset()
             policy.reset(seed)
             obs = robot.start_episode(seed)
+            if rerun is not None:
+                rerun.new_episode()
             history: deque = deque([obs.as_policy_input()] * n_obs, maxlen=n_obs)
 
             def predict(window: list, tick: int) -> tuple[_Plan, float]:
@@ -69,9 +86,8 @@ def deploy(
             missed, ticks, deadline = 0, 0, time.monotonic()
             for tick in range(config.max_ticks):
                 lateness.append(max(0.0, time.monotonic() - deadline))
-                if tick > 0:
-                    obs = robot.get_observation()
-                    history.append(obs.as_policy_input())
+                obs = robot.get_observation()  # at tick 0 too: the first chunk took a while
+                history.append(obs.as_policy_input())
                 if pending is not None and pending.done():
                     newer, latency = pending.result()
                     latencies.append(latency)
@@ -85,7 +101,9 @@ def deploy(
                 if target is None:  # the next chunk is late: hold
                     missed += 1
                     target = obs.pose
-                robot.send_action(safety.check(target, obs, time.monotonic()))
+                sent = robot.send_action(safety.check(target, obs, time.monotonic()))
+                if rerun is not None:
+                    rerun.step(obs.as_policy_input(), sent)
                 ticks += 1
                 if getattr(robot, "done", False):
                     break
@@ -104,6 +122,8 @@ def deploy(
                     "safety_stop": None if safety.stop is None else asdict(safety.stop),
                 }
             )
+    if rerun is not None:
+        rerun.close()
     lateness_ms = 1000 * np.asarray(lateness)
     return {
         "config": asdict(config),
