@@ -1,9 +1,11 @@
 # DexFruit entry points. `make demo` and `make test` each set everything up first.
-VENV := .venv
+# PYTHON and VENV reach scripts/setup.sh: `PYTHON=python3.12 VENV=.venv-py312 make test`
+# builds and tests a Python 3.12 environment beside .venv and leaves .venv alone.
+export VENV ?= .venv
 STAMP := $(VENV)/.installed-stamp
 export MUJOCO_GL ?= egl
 
-.PHONY: setup demo test lint bench gpu-check clean
+.PHONY: setup demo test test-py312 lint bench gpu-check lerobot-check clean
 
 $(STAMP): pyproject.toml scripts/setup.sh
 	bash scripts/setup.sh
@@ -19,6 +21,23 @@ demo: setup
 ## Lint and the full test suite.
 test: setup lint
 	$(VENV)/bin/pytest
+
+## Opt-in, not in CI: a Python 3.12 smoke in its own .venv-py312 (torch and torchvision
+## come from PyPI there, a CUDA build of several GB). The whole suite on 3.12:
+## `PYTHON=python3.12 VENV=.venv-py312 make test`.
+# every module imported (layering), the command line, MuJoCo, zarr + the DataLoader, h5py,
+# PyAV + pyarrow + rerun (exchange), torch training and rollout, mujoco-then-torch
+PY312_SMOKE := tests/test_layering.py tests/test_cli.py tests/test_env.py tests/test_sampler.py \
+	tests/test_hdf5_import.py tests/test_exchange.py tests/test_policy_rollout.py \
+	tests/test_render_then_train.py
+test-py312:
+	$(MAKE) PYTHON=python3.12 VENV=.venv-py312 setup
+	.venv-py312/bin/pytest $(PY312_SMOKE)
+
+## LeRobot's own LeRobotDataset loads a fresh export (scripts/lerobot_check.sh); it builds
+## .venv-lerobot on Python 3.12 with LeRobot's own torch, several GB.
+lerobot-check: setup
+	bash scripts/lerobot_check.sh
 
 lint: setup
 	$(VENV)/bin/ruff check src tests bench

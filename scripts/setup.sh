@@ -2,7 +2,9 @@
 # Set up DexFruit on a fresh Debian/Ubuntu machine: the system libraries MuJoCo's
 # offscreen renderer needs (EGL + Mesa, OSMesa as a fallback) and Chromium (the test suite
 # opens `dexfruit report` pages in it, headless), then a virtual environment at .venv with
-# the package and its pinned dependencies.
+# the package and its pinned dependencies. PYTHON picks the interpreter (3.11 or 3.12) and
+# VENV the environment's folder, so a second Python gets its own environment beside .venv:
+#   PYTHON=python3.12 VENV=.venv-py312 bash scripts/setup.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -20,16 +22,24 @@ if [ ${#missing[@]} -gt 0 ]; then
 fi
 
 python=${PYTHON:-python3.11}
-if [ ! -x .venv/bin/python ]; then
-  "$python" -m venv .venv
+venv=${VENV:-.venv}
+if ! "$python" -c "" 2>/dev/null && command -v pyenv >/dev/null; then
+  # a pyenv shim runs only the selected versions; take the named one where it is installed
+  version=$(pyenv whence "$python" 2>/dev/null | tail -n 1)
+  if [ -n "$version" ]; then
+    python="$(pyenv root)/versions/$version/bin/$python"
+  fi
 fi
-.venv/bin/python -m pip install -q --upgrade pip
+if [ ! -x "$venv/bin/python" ]; then
+  "$python" -m venv "$venv"
+fi
+"$venv/bin/python" -m pip install -q --upgrade pip
 # torch 2.14.1 + torchvision 0.29.1 come from pip (not uv/poetry); see docs/install.md.
-.venv/bin/python -m pip install -q -e ".[dev]"
+"$venv/bin/python" -m pip install -q -e ".[dev]"
 # ultralytics pulls in opencv-python beside the headless build; both write cv2/, so keep
 # only the headless one (no GUI libraries needed on a server).
-if .venv/bin/python -m pip show -q opencv-python >/dev/null 2>&1; then
-  .venv/bin/python -m pip uninstall -q -y opencv-python opencv-python-headless
-  .venv/bin/python -m pip install -q --no-deps opencv-python-headless==5.1.0.95
+if "$venv/bin/python" -m pip show -q opencv-python >/dev/null 2>&1; then
+  "$venv/bin/python" -m pip uninstall -q -y opencv-python opencv-python-headless
+  "$venv/bin/python" -m pip install -q --no-deps opencv-python-headless==5.1.0.95
 fi
-echo "DexFruit installed in .venv (try: .venv/bin/dexfruit --help)"
+echo "DexFruit installed in $venv (try: $venv/bin/dexfruit --help)"
