@@ -137,6 +137,20 @@ def test_an_exported_policy_acts_like_its_checkpoint_and_keeps_the_model_card(
     env.close()
     a, b = Policy.load(run_dir, seed=4), Policy.load(out, seed=4)
     np.testing.assert_array_equal(a.predict([obs, obs]), b.predict([obs, obs]))
+    half = tmp_path / "half"
+    assert main(["export-policy", str(run_dir), str(half), "--half"]) == 0
+    full_size, half_size = ((d / "ema.safetensors").stat().st_size for d in (out, half))
+    assert half_size < 0.6 * full_size
+    assert json.loads((half / "meta.json").read_text())["weights_dtype"] == "float16"
+    c = Policy.load(half, seed=4)  # float16 on disk, float32 in the network
+    for (name, full), rounded in zip(
+        a.model.state_dict().items(), c.model.state_dict().values(), strict=True
+    ):
+        assert rounded.dtype == full.dtype, name
+        if full.is_floating_point():  # only float16's rounding: 11 significant bits
+            torch.testing.assert_close(rounded, full, rtol=2**-10, atol=1e-7)
+    # the sampler amplifies the rounding a little, so the chunk is close, not equal
+    np.testing.assert_allclose(c.predict([obs, obs]), a.predict([obs, obs]), atol=0.06)
     assert main(["export-policy", str(tmp_path), str(tmp_path / "x")]) == 2
     assert "not a complete policy checkpoint" in capsys.readouterr().err
 

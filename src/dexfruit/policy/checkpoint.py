@@ -117,8 +117,13 @@ INFERENCE_FILES = ("ema.safetensors", "config.json", "normalizer.json", "meta.js
 """What a policy needs to run: `export_policy` copies these and nothing else."""
 
 
-def export_policy(source: str | Path, out: str | Path) -> Path:
+def export_policy(source: str | Path, out: str | Path, half: bool = False) -> Path:
     """Copy a checkpoint's inference files (EMA weights, no optimiser) to ``out`` atomically.
+
+    ``half`` stores the floating-point weights as float16: half the size of a shipped model
+    in git, and `load_model` casts them back to float32 (`load_state_dict` copies into the
+    float32 network), so only the rounding of the weights changes; measure a half model
+    itself, not the run it came from.
 
     ``source`` may be a run directory (its last checkpoint); ``meta.json`` records which
     checkpoint it was. An existing ``out`` is replaced only once the new copy is complete;
@@ -146,9 +151,21 @@ def export_policy(source: str | Path, out: str | Path) -> Path:
         shutil.copytree(out, tmp)  # keeps the model card and anything else beside the files
     else:
         tmp.mkdir()
-    for name in INFERENCE_FILES[:-1]:
+    for name in INFERENCE_FILES[1:-1]:
         shutil.copy2(source / name, tmp / name)
-    record = {**record, "exported_from": str(source)}
+    if half:
+        state = load_file(source / "ema.safetensors")
+        save_file(
+            {k: v.half() if v.is_floating_point() else v for k, v in state.items()},
+            tmp / "ema.safetensors",
+        )
+    else:
+        shutil.copy2(source / "ema.safetensors", tmp / "ema.safetensors")
+    record = {
+        **record,
+        "exported_from": str(source),
+        "weights_dtype": "float16" if half else "float32",
+    }
     (tmp / "meta.json").write_text(json.dumps(record, indent=2) + "\n")
     old = out.parent / f".{out.name}.old-{os.getpid()}"
     if out.exists():
