@@ -13,12 +13,11 @@ For each setup, ``--episodes`` episodes of ``--max-ticks`` ticks on medium straw
 
 Prints the processor, torch's thread count and a markdown table: tick lateness (how late
 each tick started past its deadline), chunk latency (one prediction, end to end: for the
-server, encoding and the round trip included) and missed ticks (ticks with no planned
-action: the arm held). Each setup predicts once before its timed episodes (`warm_up`).
-The loop blocks on an episode's first chunk while the simulated world waits, and the
-observation it then acts on ages by that chunk's latency: a first chunk slower than the
-safety layer's 0.25 s age limit (the paper-size policy's) stops the episode at its first
-tick with "stale stream"; the loop holds and keeps predicting, so the timing stands.
+server, encoding and the round trip included), reserve ticks (ticks run on a chunk's
+actions past its ``n_action_steps`` while the next chunk was late) and missed ticks (no
+planned action left: the arm held). Each setup predicts once before its timed episodes
+(`warm_up`). The randomly initialised paper-size policy wanders out of the workspace and
+is stopped there; the loop holds and keeps predicting, so its timing stands.
 
     python bench/deploy_loop.py [--episodes 2] [--max-ticks 80] [--setups cpu paper server]
 """
@@ -106,9 +105,9 @@ def main() -> None:
     print(f"{args.episodes} episodes x {args.max_ticks} ticks at 10 Hz, medium strawberries\n")
     print(
         "| policy | chunk latency median / max (ms) | tick lateness median / p99 / max (ms) "
-        "| missed ticks | safety stops |"
+        "| reserve ticks | missed ticks | safety stops |"
     )
-    print("|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|")
     robot = SimRobot()
     robot.connect()
     try:
@@ -121,7 +120,8 @@ def main() -> None:
             print(
                 f"| {setup} | {report['median_latency_ms']:.0f} / {report['max_latency_ms']:.0f} "
                 f"| {late['median']:.1f} / {late['p99']:.1f} / {late['max']:.1f} "
-                f"| {report['missed_ticks']} of {report['ticks']} | {stops} |",
+                f"| {report['reserve_ticks']} | {report['missed_ticks']} of {report['ticks']} "
+                f"| {stops} |",
                 flush=True,
             )
     finally:

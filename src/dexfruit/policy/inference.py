@@ -124,9 +124,16 @@ class Policy:
             )
         return np.median(actions.cpu().double().numpy(), axis=0)
 
+    def predict_ahead(
+        self, obs_history: Sequence[Mapping[str, np.ndarray]], noise: torch.Tensor | None = None
+    ) -> np.ndarray:
+        """Every predicted action from now on: horizon steps ``n_obs_steps - 1`` to the end,
+        (horizon - n_obs_steps + 1, 10). A real-time loop executes the first
+        ``n_action_steps`` and keeps the rest as a reserve while the next chunk is late."""
+        return self.predict_chunk(obs_history, noise)[self.config.n_obs_steps - 1 :]
+
     def predict(
         self, obs_history: Sequence[Mapping[str, np.ndarray]], noise: torch.Tensor | None = None
     ) -> np.ndarray:
-        """Actions to execute now: horizon steps ``n_obs_steps - 1`` onwards, (n_action, 10)."""
-        start = self.config.n_obs_steps - 1
-        return self.predict_chunk(obs_history, noise)[start : start + self.config.n_action_steps]
+        """Actions to execute now: the first ``n_action_steps`` of `predict_ahead`."""
+        return self.predict_ahead(obs_history, noise)[: self.config.n_action_steps]

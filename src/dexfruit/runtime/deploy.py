@@ -3,11 +3,13 @@
 Each tick (10 Hz) reads an observation, sends the action planned for that tick through the
 safety layer, and sleeps to the next deadline. The next chunk is computed in a worker
 thread while the current one executes: its prediction starts from the newest observation
-a few ticks before the current chunk runs out (one tick more than the last prediction
-took), and when it lands, its actions for ticks already past are dropped (the paper's loop
-blocked on inference instead). A tick with no planned action holds the arm and counts as
-missed. The same code drives `SimRobot`
-and, once its adapter lands, the xArm (`dexfruit.robot`).
+a few ticks before the current chunk's ``n_action_steps`` run out (one tick more than the
+last prediction took), and when it lands, its actions for ticks already past are dropped
+(the paper's loop blocked on inference instead). Each chunk keeps the rest of its predicted
+horizon as a reserve: while the next chunk is late, those actions run (counted as
+``reserve_ticks``), so a policy slower than a tick keeps moving. A tick with no planned
+action left holds the arm and counts as missed. The same code drives `SimRobot` and the
+xArm (`dexfruit.robot`).
 """
 
 from __future__ import annotations
@@ -34,6 +36,8 @@ class _Plan:
 
     start: int
     actions: np.ndarray
+    """Every predicted action from ``start`` on (`Policy.predict_ahead`): the chunk's
+    ``n_action_steps`` and then its reserve."""
 
     def action(self, tick: int) -> np.ndarray | None:
         j = tick - self.start
@@ -58,7 +62,7 @@ def deploy(
     period = 1.0 / robot.control_hz
     if safety is None:
         safety = SafetyLayer(config.safety, robot.control_hz)
-    n_obs = policy.config.n_obs_steps
+    n_obs, n_action = policy.config.n_obs_steps, policy.config.n_action_steps
     episodes, latencies, lateness = [], [], []
     rerun = None
     if rerun_path is not None:  # the name is checked before the robot moves
@@ -77,13 +81,13 @@ def deploy(
 
             def predict(window: list, tick: int) -> tuple[_Plan, float]:
                 started = time.monotonic()
-                actions = np.asarray(policy.predict(window), dtype=np.float64)
+                actions = np.asarray(policy.predict_ahead(window), dtype=np.float64)
                 return _Plan(tick, actions), time.monotonic() - started
 
             plan, latency = predict(list(history), 0)  # nothing to run before the first chunk
             latencies.append(latency)
             pending: Future | None = None
-            missed, ticks, deadline = 0, 0, time.monotonic()
+            missed, reserve, ticks, deadline = 0, 0, 0, time.monotonic()
             for tick in range(config.max_ticks):
                 lateness.append(max(0.0, time.monotonic() - deadline))
                 obs = robot.get_observation()  # at tick 0 too: the first chunk took a while
@@ -95,12 +99,14 @@ def deploy(
                         plan = newer
                     pending = None
                 lead = 1 + math.ceil(latency / period)  # ticks a prediction needs, and one
-                if pending is None and tick >= plan.start + len(plan.actions) - lead:
+                if pending is None and tick >= plan.start + n_action - lead:
                     pending = worker.submit(predict, list(history), tick)
                 target = plan.action(tick)
-                if target is None:  # the next chunk is late: hold
+                if target is None:  # the next chunk is late and the reserve spent: hold
                     missed += 1
                     target = obs.pose
+                elif tick - plan.start >= n_action:
+                    reserve += 1
                 sent = robot.send_action(safety.check(target, obs, time.monotonic()))
                 if rerun is not None:
                     rerun.step(obs.as_policy_input(), sent)
@@ -118,6 +124,7 @@ def deploy(
                     "seed": seed,
                     "ticks": ticks,
                     "missed_ticks": missed,
+                    "reserve_ticks": reserve,
                     "success": bool(info.get("is_success", False)),
                     "safety_stop": None if safety.stop is None else asdict(safety.stop),
                 }
@@ -130,6 +137,7 @@ def deploy(
         "episodes": episodes,
         "ticks": sum(e["ticks"] for e in episodes),
         "missed_ticks": sum(e["missed_ticks"] for e in episodes),
+        "reserve_ticks": sum(e["reserve_ticks"] for e in episodes),
         "max_latency_ms": 1000 * max(latencies),
         "median_latency_ms": 1000 * float(np.median(latencies)),
         "tick_lateness_ms": {

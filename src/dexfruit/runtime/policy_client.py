@@ -1,5 +1,6 @@
 """`RemotePolicy`: a `Policy` served by `dexfruit serve` on another machine, with the surface
-`deploy` uses (``config``, ``reset(seed)``, ``predict(window)``), so the loop runs with either.
+`deploy` uses (``config``, ``reset(seed)``, ``predict_ahead(window)``, ``predict(window)``), so
+the loop runs with either.
 
 Needs neither torch nor a GPU: only numpy and the standard library, as on a robot PC.
 """
@@ -76,6 +77,11 @@ class RemotePolicy:
 
     def predict(self, obs_history: Sequence[Mapping[str, np.ndarray]]) -> np.ndarray:
         """Actions to execute now, (n_action_steps, 10) float64, as `Policy.predict`."""
+        return self.predict_ahead(obs_history)[: self.config.n_action_steps]
+
+    def predict_ahead(self, obs_history: Sequence[Mapping[str, np.ndarray]]) -> np.ndarray:
+        """Every predicted action from now on, (horizon - n_obs_steps + 1, 10) float64, as
+        `Policy.predict_ahead`."""
         window = list(obs_history)[-self.config.n_obs_steps :]
         arrays = {
             key: np.stack([np.asarray(obs[key]) for obs in window])
@@ -84,7 +90,8 @@ class RemotePolicy:
         }
         _, out = self._request({"type": "predict"}, arrays)
         actions = out.get("actions")
-        shape = (self.config.n_action_steps, self.config.action_dim)
+        ahead = self.config.horizon - self.config.n_obs_steps + 1
+        shape = (ahead, self.config.action_dim)
         if actions is None or actions.shape != shape:
             got = None if actions is None else actions.shape
             raise PolicyServerError("malformed", f"predict reply holds actions {got}, not {shape}")

@@ -14,7 +14,8 @@ The header is a UTF-8 JSON object, ``{"schema": 1, "type": ..., "token": ...}``;
 empty or an ``.npz`` archive written by numpy and read with ``allow_pickle=False``. Requests:
 ``hello`` (reply: `PolicySummary` under ``"policy"``), ``reset`` (``"seed"``: int or null)
 and ``predict`` (body: each observation key stacked over the window, (T, ...) with
-1 <= T <= n_obs_steps; reply body: ``actions``, (n_action_steps, 10) float64). A reply's
+1 <= T <= n_obs_steps; reply body: ``actions``, every action from now on, (horizon -
+n_obs_steps + 1, 10) float64, as `Policy.predict_ahead`). A reply's
 header holds ``"ok": true``, or ``"ok": false`` with an ``"error"`` code of `ERRORS` and a
 ``"message"`` (and ``"closing": true`` when the server then closes the connection). A
 request that fails before its body is read (bad magic, too large, bad header, wrong schema,
@@ -277,7 +278,7 @@ class PolicyServer(socketserver.ThreadingTCPServer):
         window = self.window(arrays)
         with self.lock:
             try:
-                actions = self.policy.predict(window)
+                actions = self.policy.predict_ahead(window)
             except (ValueError, KeyError) as err:  # observations unlike the training data
                 raise ProtocolError("bad_request", str(err)) from err
         return {"ok": True}, {"actions": np.asarray(actions, dtype=np.float64)}
