@@ -100,4 +100,5 @@ def test_shipped_policies_are_used_only_where_they_fit_the_cameras() -> None:
     shipped = shipped_policy(FRUIT, "dexfruit", 96)
     assert shipped == SHIPPED_MODELS / FRUIT / "dexfruit"
     assert shipped_policy(FRUIT, "dexfruit", 32) is None  # trained on 96 px frames
-    assert shipped_policy("tomato", "touch", 96) is None  # none ships (yet)
+    assert shipped_policy("tomato", "state", 96) is None  # the simulator-only diagnostic
+    assert shipped_policy(FRUIT, "vision", 96, models=SHIPPED_MODELS / "none") is None

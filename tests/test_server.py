@@ -62,8 +62,9 @@ def local() -> Policy:
 
 @pytest.fixture(scope="module")
 def expected(local: Policy) -> np.ndarray:
+    """Every action the local policy predicts from now on (what the server replies)."""
     local.reset(SEED)
-    return local.predict(WINDOW)
+    return local.predict_ahead(WINDOW)
 
 
 @contextmanager
@@ -109,7 +110,7 @@ def _assert_serves(server: PolicyServer, expected: np.ndarray) -> None:
     """A good client gets the right chunk."""
     with RemotePolicy(server.address, token=TOKEN, timeout=WAIT) as remote:
         remote.reset(SEED)
-        np.testing.assert_array_equal(remote.predict(WINDOW), expected)
+        np.testing.assert_array_equal(remote.predict_ahead(WINDOW), expected)
 
 
 def test_hello_reset_and_predict_answer_as_the_local_policy(
@@ -122,16 +123,17 @@ def test_hello_reset_and_predict_answer_as_the_local_policy(
         assert remote.config.keys["tactile_left_ref"]["shape"] == [96, 96, 3]
         assert remote.config.keys["pose"]["shape"] == [10]
         remote.reset(SEED)
-        first = remote.predict(WINDOW)
-        second = remote.predict(WINDOW)  # the noise moved on, as locally
+        first = remote.predict_ahead(WINDOW)
+        second = remote.predict_ahead(WINDOW)  # the noise moved on, as locally
         remote.reset(SEED)
-        again = remote.predict(WINDOW)
-    assert first.shape == (local.config.n_action_steps, 10) and first.dtype == np.float64
+        executed = remote.predict(WINDOW)  # the chunk's first n_action_steps
+    c = local.config
+    assert first.shape == (c.horizon - c.n_obs_steps + 1, 10) and first.dtype == np.float64
     np.testing.assert_array_equal(first, expected)
-    np.testing.assert_array_equal(again, expected)
+    np.testing.assert_array_equal(executed, expected[: c.n_action_steps])
     local.reset(SEED)
     local.predict(WINDOW)
-    np.testing.assert_array_equal(second, local.predict(WINDOW))
+    np.testing.assert_array_equal(second, local.predict_ahead(WINDOW))
     assert not np.array_equal(first, second)
 
 
@@ -270,7 +272,7 @@ def test_a_stalled_message_times_out_and_an_idle_client_reconnects(
             assert remote._sock is not None
             assert remote._sock.recv(1) == b""  # the server dropped the idle connection
             remote.reset(SEED)  # over a new one
-            np.testing.assert_array_equal(remote.predict(WINDOW), expected)
+            np.testing.assert_array_equal(remote.predict_ahead(WINDOW), expected)
 
 
 def test_the_client_reports_refusals_clearly(server: PolicyServer, expected: np.ndarray) -> None:
@@ -284,7 +286,7 @@ def test_the_client_reports_refusals_clearly(server: PolicyServer, expected: np.
         with pytest.raises(PolicyServerError, match="too_large"):  # refused before sending
             remote.predict(_reshaped("wrist_rgb", (1000, 1000, 3)))
         remote.reset(SEED)  # the same client goes on
-        np.testing.assert_array_equal(remote.predict(WINDOW), expected)
+        np.testing.assert_array_equal(remote.predict_ahead(WINDOW), expected)
 
 
 def test_serving_beyond_loopback_without_a_token_warns() -> None:
