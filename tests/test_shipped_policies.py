@@ -29,7 +29,7 @@ SHIPPED = {
     "strawberry/touch": (2, 2, 1),  # lifted 2, placed 2 of seeds 1000-1001
     "strawberry/vision": (2, 2, 1),  # lifted 2, placed 2
     "strawberry/vision_touch": (2, 2, 1),  # lifted 2, placed 2
-    "tomato/dexfruit": (4, 3, 2),  # lifted 3, placed 3 of seeds 1000-1003
+    "tomato/dexfruit": (4, 4, 3),  # lifted 4, placed 4 of seeds 1000-1003
     "tomato/touch": (2, 2, 1),  # lifted 2, placed 2 of seeds 1000-1001
     "tomato/vision": (2, 2, 1),  # lifted 2, placed 2
     "tomato/vision_touch": (2, 2, 1),  # lifted 2, placed 2
