@@ -7,7 +7,6 @@ import inspect
 import json
 import math
 import os
-import threading
 import time
 from pathlib import Path
 
@@ -441,11 +440,11 @@ def test_deploy_runs_the_shipped_policy_on_the_xarm_stand_in() -> None:
 def test_the_keyboard_e_stop_presses_the_safety_layers_stop() -> None:
     safety = SafetyLayer()
     read_end, write_end = os.pipe()
-    with open(read_end) as stream, _keyboard_estop(safety, stream):
+    with open(read_end) as stream, _keyboard_estop(safety, stream) as watcher:
         os.write(write_end, b" \n")
         os.close(write_end)  # the end of the input ends the watcher
-        [watcher] = [t for t in threading.enumerate() if t.name == "e-stop keys"]
         watcher.join(timeout=10)
+        assert not watcher.is_alive()
     pose = np.array([0.05, 0, 0.15, 1, 0, 0, 0, -1, 0, 0.2])
     flat = np.full((8, 8, 3), 120, np.uint8)
     obs = Observation(

@@ -142,9 +142,10 @@ def _safety_config(args: argparse.Namespace) -> SafetyConfig:
 
 @contextlib.contextmanager
 def _keyboard_estop(safety, stream=None):
-    """While the block runs, space presses ``safety``'s e-stop (the arm holds for the rest
-    of the episode) and q presses it and ends the run as Ctrl-C does; on a terminal a key
-    acts at once (cbreak mode, restored after), otherwise each line read does."""
+    """While the block runs (it is given the watching thread), space presses ``safety``'s
+    e-stop (the arm holds for the rest of the episode) and q presses it and ends the run as
+    Ctrl-C does; on a terminal a key acts at once (cbreak mode, restored after), otherwise
+    each line read does."""
     import _thread
     import os
     import threading
@@ -175,10 +176,11 @@ def _keyboard_estop(safety, stream=None):
 
         saved = termios.tcgetattr(tty_fd)
         tty.setcbreak(tty_fd)
-    threading.Thread(target=watch, name="e-stop keys", daemon=True).start()
+    watcher = threading.Thread(target=watch, name="e-stop keys", daemon=True)
+    watcher.start()
     print("e-stop: space holds the arm, q stops the run", file=sys.stderr)
     try:
-        yield
+        yield watcher
     finally:
         if saved is not None:
             termios.tcsetattr(tty_fd, termios.TCSADRAIN, saved)
