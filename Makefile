@@ -7,7 +7,7 @@ export MUJOCO_GL ?= egl
 
 .PHONY: setup demo test test-py312 lint bench gpu-check lerobot-check clean
 
-$(STAMP): pyproject.toml scripts/setup.sh
+$(STAMP): pyproject.toml scripts/setup.sh scripts/find_python.sh
 	bash scripts/setup.sh
 	touch $(STAMP)
 

@@ -14,13 +14,8 @@ python=${LEROBOT_PYTHON:-python3.12}
 lerobot_venv=${LEROBOT_VENV:-.venv-lerobot}
 venv=${VENV:-.venv}
 out=${OUT:-outputs/lerobot-check}
-if ! "$python" -c "" 2>/dev/null && command -v pyenv >/dev/null; then
-  # a pyenv shim runs only the selected versions; take the named one where it is installed
-  version=$(pyenv whence "$python" 2>/dev/null | tail -n 1)
-  if [ -n "$version" ]; then
-    python="$(pyenv root)/versions/$version/bin/$python"
-  fi
-fi
+source scripts/find_python.sh
+python=$(find_python "$python")
 
 stamp="$lerobot_venv/.lerobot-$lerobot_version"
 if [ ! -e "$stamp" ]; then

@@ -23,13 +23,8 @@ fi
 
 python=${PYTHON:-python3.11}
 venv=${VENV:-.venv}
-if ! "$python" -c "" 2>/dev/null && command -v pyenv >/dev/null; then
-  # a pyenv shim runs only the selected versions; take the named one where it is installed
-  version=$(pyenv whence "$python" 2>/dev/null | tail -n 1)
-  if [ -n "$version" ]; then
-    python="$(pyenv root)/versions/$version/bin/$python"
-  fi
-fi
+source scripts/find_python.sh
+python=$(find_python "$python")
 if [ ! -x "$venv/bin/python" ]; then
   "$python" -m venv "$venv"
 fi
