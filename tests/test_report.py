@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import re
 import shutil
 import subprocess
@@ -11,7 +12,14 @@ from pathlib import Path
 import pytest
 
 from dexfruit.cli import main
-from dexfruit.evaluation.report import COLUMNS, Evaluation, table1_markdown, table_rows
+from dexfruit.evaluation.report import (
+    COLUMNS,
+    Evaluation,
+    build_report,
+    load_evaluation,
+    table1_markdown,
+    table_rows,
+)
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 
@@ -106,3 +114,25 @@ def test_table_one_puts_the_papers_figures_beside_ours_and_bolds_the_best() -> N
         "| Touch | **75 % (18/24)** [paper 91 %] | **97 %** [paper 78 %] "
         "| 0.30 % [paper -1.75 %] | - | - | - |"
     )
+
+
+def _summary_in(folder: Path, start_spread: float) -> Path:
+    """A written summary.json of `touch` on strawberries in a world of that spread."""
+    summary = {"fruit": "strawberry", "method": "touch", "success_rate": 1.0}
+    summary |= {"success_ci95": [0.9, 1.0], "successes": 24, "attempts": 24}
+    summary |= {"stiffness_pct": 99.0, "bruise_pct": 0.0}
+    summary["provenance"] = {"config": {"rollout": {"start_spread": start_spread}}}
+    folder.mkdir()
+    (folder / "summary.json").write_text(json.dumps(summary))
+    return folder
+
+
+def test_a_start_spread_world_gets_no_paper_figures_and_is_not_mixed(tmp_path: Path) -> None:
+    spread = load_evaluation(_summary_in(tmp_path / "spread", 0.03))
+    fixed = load_evaluation(_summary_in(tmp_path / "fixed", 0.0))
+    assert spread.start_spread == 0.03 and fixed.start_spread == 0.0
+    assert all(r["paper_pct"] is None for r in table_rows([spread]))
+    assert all(r["paper_pct"] is not None for r in table_rows([fixed]))
+    with pytest.raises(ValueError, match="different worlds"):
+        build_report([spread.path, tmp_path / "fixed"], tmp_path / "report")
+    assert not (tmp_path / "report").exists()  # refused before anything was written

@@ -90,6 +90,13 @@ class Evaluation:
     def label(self) -> str:
         return LABELS.get(self.method, self.method)
 
+    @property
+    def start_spread(self) -> float:
+        """The world's `RolloutConfig.start_spread` (m); 0 is the paper's fixed start place
+        (also for summaries written before the option existed)."""
+        rollout = self.summary.get("provenance", {}).get("config", {}).get("rollout", {})
+        return rollout.get("start_spread", 0.0)
+
 
 def load_evaluation(path: str | Path) -> Evaluation:
     path = Path(path)
@@ -130,7 +137,10 @@ def table_rows(evaluations: list[Evaluation]) -> list[dict]:
                     "ci95_high_pct": None if not ci else 100.0 * ci[1],
                     "successes": e.summary["successes"] if metric == "success" else None,
                     "attempts": e.summary["attempts"] if metric == "success" else None,
-                    "paper_pct": PAPER_TABLE_I.get(e.method, {}).get((fruit, metric)),
+                    # the paper's figures belong to its world: the fruit at one place
+                    "paper_pct": None
+                    if e.start_spread
+                    else PAPER_TABLE_I.get(e.method, {}).get((fruit, metric)),
                     "evaluation": str(e.path),
                 }
             )
@@ -138,6 +148,13 @@ def table_rows(evaluations: list[Evaluation]) -> list[dict]:
 
 
 def _check_unique(evaluations: list[Evaluation]) -> None:
+    worlds = {e.start_spread: e.path for e in evaluations}
+    if len(worlds) > 1:
+        listed = ", ".join(f"{path}: {spread} m" for spread, path in worlds.items())
+        raise ValueError(
+            f"these evaluations ran in different worlds (start spread {listed}); "
+            "give one world per report"
+        )
     seen: dict[tuple[str, str], Path] = {}
     for e in evaluations:
         key = (e.method, e.fruit)
@@ -271,6 +288,11 @@ def _trimmed(e: Evaluation) -> list[str]:
     """How an evaluation departs from the paper's protocol."""
     config = e.summary["provenance"]["config"]
     notes = []
+    if e.start_spread:
+        notes.append(
+            f"fruit anywhere within {1000 * e.start_spread:.0f} mm of the start square's "
+            "centre (--start-spread; the paper's stands at one place)"
+        )
     paper = PAPER_TRIALS.get(e.fruit)
     if paper is not None and config["trials"] != paper:
         notes.append(f"{config['trials']} regrasps per size (paper: {paper})")
@@ -331,6 +353,14 @@ def _page(
         "</figcaption></figure>"
         for name, caption in clips or ()
     )
+    world = ""
+    if evaluations[0].start_spread:
+        world = (
+            f"<p><b>World: the fruit stands anywhere within "
+            f"{1000 * evaluations[0].start_spread:.0f} mm of the start square's centre</b> "
+            "(<code>--start-spread</code>), a harder world than the paper's, so the paper's "
+            "figures are not shown beside ours.</p>"
+        )
     if clips is None:
         clips_html = (
             "<p>Clips are left out of this page (<code>--no-clips</code>); each evaluation "
@@ -362,7 +392,7 @@ share of fresh fruit picked and placed (count, 95 % Wilson interval); stiffness 
 true bruised surface are measured after the regrasps of one fruit per size class and
 averaged over sizes. In brackets: the paper's Table I on real fruit, whose bruise is
 FruitSplat's before/after change. Best measured value per column in bold.</p>
-<h2>Table I</h2>
+{world}<h2>Table I</h2>
 <table id="table1"><tr><th>method</th>{head}</tr>{"".join(body)}</table>
 <h2>Per size class</h2>
 <table id="sizes"><tr><th>method</th><th>fruit</th><th>size</th><th>fresh fruit</th>
