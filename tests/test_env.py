@@ -142,3 +142,5 @@ def test_start_spread_moves_pedestal_and_fruit_within_the_start_square():
         progress=False,
     )
     assert report["success_rate"] == 1.0
+    offsets = np.array([e["start_offset_mm"] for e in report["episodes"]])
+    assert np.abs(offsets).max() <= 30.0 and not np.allclose(offsets[0], offsets[1])

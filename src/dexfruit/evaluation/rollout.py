@@ -143,6 +143,8 @@ def run_rollouts(
     )
     for ep in bar:
         obs, info = env.reset(seed=config.seed + ep if ep == 0 or not config.same_fruit else None)
+        # Where the pedestal stands (`--start-spread`): what a touch-only policy cannot see.
+        start_offset_mm = (1000.0 * env.world.state.pedestal_offset).round(2).tolist()
         if ep == 0 and on_fruit is not None:
             on_fruit(env.world, 0)
         before = env.initial_probe if config.same_fruit else env.probe()
@@ -186,6 +188,7 @@ def run_rollouts(
                 "max_contact_force_n": info["max_contact_force"].tolist(),
                 "hold_force_n": float(np.median(hold_forces)) if hold_forces else 0.0,
                 "fruit": info["fruit"],
+                "start_offset_mm": start_offset_mm,
             }
         )
         bar.set_postfix(success=np.mean([e["success"] for e in episodes]))
