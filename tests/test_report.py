@@ -9,14 +9,17 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from dexfruit.cli import main
 from dexfruit.evaluation.report import (
     COLUMNS,
+    OFFSET_BINS_MM,
     Evaluation,
     build_report,
     load_evaluation,
+    success_by_offset,
     table1_markdown,
     table_rows,
 )
@@ -136,3 +139,30 @@ def test_a_start_spread_world_gets_no_paper_figures_and_is_not_mixed(tmp_path: P
     with pytest.raises(ValueError, match="different worlds"):
         build_report([spread.path, tmp_path / "fixed"], tmp_path / "report")
     assert not (tmp_path / "report").exists()  # refused before anything was written
+
+
+def test_a_start_spread_report_shows_success_against_where_the_fruit_stood(tmp_path: Path):
+    evaluation = tmp_path / "expert-spread"
+    argv = ["evaluate", "--controller", "expert", "--fruit", "strawberry", "--sizes", "medium"]
+    argv += ["--fresh", "3", "--trials", "0", "--seed", "40", "--start-spread", "0.03"]
+    argv += ["--image-size", "32", "--tactile-size", "32", "--clips", "0", "--no-progress"]
+    assert main([*argv, "--out", str(evaluation)]) == 0
+    counts = success_by_offset(load_evaluation(evaluation))
+    records = [json.loads(line) for line in (evaluation / "records.jsonl").open()]
+    distances = [float(np.hypot(*r["start_offset_mm"])) for r in records]
+    rings = [sum(d >= edge for edge in OFFSET_BINS_MM[1:-1]) for d in distances]
+    assert [n for _, n in counts] == [rings.count(i) for i in range(len(counts))]
+    assert sum(k for k, _ in counts) == 3  # the expert places all three
+    report = tmp_path / "report"
+    assert main(["report", str(evaluation), "--out", str(report), "--no-clips"]) == 0
+    page = (report / "index.html").read_text()
+    assert "Success against where the fruit stood" in page and "[paper" not in page
+    assert "World: the fruit stands anywhere within 30 mm" in page
+    assert (report / "success_by_offset.png").stat().st_size > 1000
+
+
+def test_a_fixed_world_report_has_no_offset_section(evaluations: list[Path], tmp_path: Path):
+    report = tmp_path / "report"
+    assert main(["report", *map(str, evaluations), "--out", str(report), "--no-clips"]) == 0
+    assert "Success against" not in (report / "index.html").read_text()
+    assert not (report / "success_by_offset.png").exists()

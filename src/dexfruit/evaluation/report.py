@@ -6,6 +6,8 @@ success, % stiffness and % bruise per fruit and method, the paper's own figures 
 ours), ``success_by_size.png`` and ``damage.png`` (the paper's results chart: success per
 size class with 95 % intervals; stiffness kept and bruise after the regrasps), the clips
 each evaluation filmed, and ``index.html`` with all of it and where every number came from.
+A start-spread world's report also shows success against where the fruit stood
+(``success_by_offset.png``).
 """
 
 from __future__ import annotations
@@ -284,6 +286,85 @@ def _figures(evaluations: list[Evaluation], out: Path) -> list[str]:
     return names
 
 
+OFFSET_BINS_MM = (0.0, 10.0, 20.0, 30.0, 45.0)
+"""Edges of the start-offset rings (distance of the pedestal from the square's centre, mm);
+the last ring holds the square's corners (up to 42 mm at a 30 mm spread)."""
+
+
+def success_by_offset(e: Evaluation) -> list[tuple[int, int]] | None:
+    """(placed, trials) of the fresh fruit per `OFFSET_BINS_MM` ring, from the records'
+    ``start_offset_mm``; None for evaluations recorded before that field existed."""
+    import numpy as np
+
+    fresh = [r for r in _records(e) if r["kind"] == "fresh"]
+    if not fresh or any("start_offset_mm" not in r for r in fresh):
+        return None
+    distance = np.hypot(*np.array([r["start_offset_mm"] for r in fresh]).T)
+    ring = np.digitize(distance, OFFSET_BINS_MM[1:-1])
+    placed = np.array([r["success"] for r in fresh])
+    return [
+        (int(placed[ring == i].sum()), int((ring == i).sum()))
+        for i in range(len(OFFSET_BINS_MM) - 1)
+    ]
+
+
+def _records(e: Evaluation) -> list[dict]:
+    file = e.path / "records.jsonl"
+    return [json.loads(line) for line in file.read_text().splitlines()] if file.is_file() else []
+
+
+def _offset_section(evaluations: list[Evaluation], out: Path) -> str:
+    """Start-spread worlds only: fresh-fruit success per ring of start offset, as a table and
+    ``success_by_offset.png``. Touch cannot see the offset; vision can."""
+    if not evaluations[0].start_spread:
+        return ""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    esc = html.escape
+    rings = [
+        f"{a:.0f}-{b:.0f} mm" for a, b in zip(OFFSET_BINS_MM[:-1], OFFSET_BINS_MM[1:], strict=True)
+    ]
+    rows, missing = [], []
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for e in evaluations:
+        counts = success_by_offset(e)
+        if counts is None:
+            missing.append(e.label)
+            continue
+        cells = "".join(f"<td>{k}/{n}</td>" if n else "<td>-</td>" for k, n in counts)
+        rows.append(f"<tr><th>{esc(e.label)} ({esc(e.fruit)})</th>{cells}</tr>")
+        ring = [i for i, (_, n) in enumerate(counts) if n]
+        rate = [100 * counts[i][0] / counts[i][1] for i in ring]
+        ax.plot(ring, rate, marker="o", label=f"{e.label} ({e.fruit})")
+    ax.set_xticks(range(len(rings)), rings)
+    ax.set_ylim(0, 105)
+    ax.set_xlabel("pedestal's distance from the start square's centre")
+    ax.set_ylabel("fresh fruit placed (%)")
+    ax.set_title("success against where the fruit stood", fontsize=10)
+    if rows:
+        ax.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(out / "success_by_offset.png", dpi=110)
+    plt.close(fig)
+    note = (
+        f"<p>Recorded before rollouts stored the start offset: {esc(', '.join(missing))}.</p>"
+        if missing
+        else ""
+    )
+    head = "".join(f"<th>{esc(r)}</th>" for r in rings)
+    html_text = (
+        "<h2>Success against where the fruit stood</h2><p>Fresh fruit placed per ring of the "
+        "pedestal's distance from the start square's centre (placed/trials): touch alone "
+        "cannot see that distance.</p>"
+        f'<table id="offsets"><tr><th>method</th>{head}</tr>{"".join(rows)}</table>{note}'
+        '<img src="success_by_offset.png" alt="success against start offset">'
+    )
+    return html_text
+
+
 def _trimmed(e: Evaluation) -> list[str]:
     """How an evaluation departs from the paper's protocol."""
     config = e.summary["provenance"]["config"]
@@ -304,7 +385,12 @@ def _trimmed(e: Evaluation) -> list[str]:
 
 
 def _page(
-    evaluations: list[Evaluation], rows: list[dict], figures: list[str], clips, scans: str
+    evaluations: list[Evaluation],
+    rows: list[dict],
+    figures: list[str],
+    clips,
+    scans: str,
+    offsets: str = "",
 ) -> str:
     """index.html: no scripts from elsewhere, every image a file beside it."""
     esc = html.escape
@@ -397,7 +483,7 @@ FruitSplat's before/after change. Best measured value per column in bold.</p>
 <h2>Per size class</h2>
 <table id="sizes"><tr><th>method</th><th>fruit</th><th>size</th><th>fresh fruit</th>
 <th>failures</th><th>regrasps</th></tr>{"".join(sizes)}</table>
-<h2>Results chart</h2>{figures_html}
+<h2>Results chart</h2>{figures_html}{offsets}
 <h2>Clips</h2><p>Wrist camera, both DenseTact images (top) and their change from the
 untouched reference (bottom).</p>{clips_html or "<p>No evaluation filmed a clip.</p>"}
 <h2>FruitSplat: one handled fruit before and after</h2>
@@ -471,6 +557,7 @@ def build_report(
     out.mkdir(parents=True, exist_ok=True)
     rows = table_rows(evaluations)
     figures = _figures(evaluations, out)
+    offsets = _offset_section(evaluations, out)
     filmed = []
     for e in evaluations if clips else ():
         for clip in sorted((e.path / "clips").glob("*.gif")):
@@ -481,7 +568,7 @@ def build_report(
     files = {
         "table1.md": table1_markdown(evaluations, rows),
         "table1.csv": _csv(rows),
-        "index.html": _page(evaluations, rows, figures, filmed if clips else None, scans),
+        "index.html": _page(evaluations, rows, figures, filmed if clips else None, scans, offsets),
     }
     for name, text in files.items():
         with atomic_output(out / name) as f:
