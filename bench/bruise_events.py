@@ -1,0 +1,60 @@
+"""Which grasps bruised the fruit: every rise of the true bruised surface in evaluations.
+
+Reads the ``records.jsonl`` of `dexfruit evaluate` folders and lists, per regrasp series,
+each grasp after which the bruised surface grew (the series' fruit keeps its damage), with
+how that grasp ended (placed, knocked off, dropped in transit) and its peak finger force;
+then the fresh fruit that were bruised at all. A squeeze that bruises shows up as a placed
+grasp with a high peak force; a fall as a failure. Nothing is simulated here.
+
+    python bench/bruise_events.py runs/eval/*
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def bruise_events(folder: Path) -> dict:
+    """{"series": {size: [(grasp, outcome, bruise added %, peak N)]}, "fresh": [...]}."""
+    file = folder / "records.jsonl"
+    if not file.is_file():
+        raise SystemExit(f"{folder} holds no records.jsonl of `dexfruit evaluate`")
+    records = [json.loads(line) for line in file.read_text().splitlines()]
+    series: dict[str, list] = {}
+    for size in dict.fromkeys(r["size"] for r in records):
+        before = 0.0
+        for r in (r for r in records if r["kind"] != "fresh" and r["size"] == size):
+            if r["bruise_pct"] > before + 1e-6:
+                event = (r["episode"], r["failure"] or "placed", r["bruise_pct"] - before)
+                series.setdefault(size, []).append((*event, max(r["max_contact_force_n"])))
+            before = r["bruise_pct"]
+    fresh = [
+        (r["size"], r["seed"], r["failure"] or "placed", r["bruise_pct"])
+        for r in records
+        if r["kind"] == "fresh" and r["bruise_pct"] > 0
+    ]
+    return {"series": series, "fresh": fresh}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("folders", nargs="+", type=Path, help="`dexfruit evaluate` folders")
+    args = parser.parse_args()
+    for folder in args.folders:
+        events = bruise_events(folder)
+        print(f"{folder}:")
+        for size, rises in events["series"].items():
+            for grasp, outcome, added, peak in rises:
+                print(
+                    f"  {size} series, grasp {grasp}: +{added:.2f} % ({outcome}, peak {peak:.2f} N)"
+                )
+        for size, seed, outcome, pct in events["fresh"]:
+            print(f"  fresh {size} fruit, seed {seed}: {pct:.2f} % ({outcome})")
+        if not events["series"] and not events["fresh"]:
+            print("  nothing bruised")
+
+
+if __name__ == "__main__":
+    main()
