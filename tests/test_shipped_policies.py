@@ -4,7 +4,8 @@ A change to the world, the tactile synthesis or the preprocessing that breaks tr
 policies fails here, not in a user's evaluation. Each fruit's `dexfruit` switch runs 4
 medium fruit (seeds 1000-1003), the other variants 2 (seeds 1000-1001; their encoders are
 the switch's, so the switch's runs already cover the shared pipeline), on one torch thread
-as in their evaluations. The bars sit at or just below what each did there (the figures
+as in their evaluations; the models under models/spread/ in the start-spread world they
+were trained for. The bars sit at or just below what each did there (the figures
 beside them); a policy broken by such a change lifts none. Their model cards give the full
 evaluation.
 """
@@ -37,8 +38,18 @@ SHIPPED = {
     "blackberry/touch": (2, 2, 1),  # lifted 2, placed 2 of seeds 1000-1001
     "blackberry/vision": (2, 2, 1),  # lifted 2, placed 2
     "blackberry/vision_touch": (2, 2, 1),  # lifted 2, placed 2
+    "spread/strawberry/dexfruit": (4, 3, 2),  # start-spread world: lifted 3, placed 3 here
+    # (4 and 4 in its evaluation; it places 69 % there, so the bar sits lower)
 }
 """Shipped models and their bars on medium fruit from seed 1000."""
+SPREAD_WORLD = 0.03
+"""`--start-spread` of the models under models/spread/ (their demos' world, their cards)."""
+
+
+def _world(name: str) -> dict:
+    """The fruit kind and start spread a shipped model was trained for."""
+    parts = name.split("/")
+    return {"fruit": parts[-2], "start_spread": SPREAD_WORLD if parts[0] == "spread" else 0.0}
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))
@@ -54,7 +65,7 @@ def test_the_shipped_policy_loads_with_its_card_and_fingerprint(name: str) -> No
 @pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_the_shipped_policy_still_lifts_and_places_fruit_with_one_draw(name: str) -> None:
     config = RolloutConfig(
-        fruit=name.split("/")[0],
+        **_world(name),
         size="medium",
         episodes=SHIPPED[name][0],
         seed=1000,
