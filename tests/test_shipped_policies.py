@@ -38,6 +38,7 @@ SHIPPED = {
     "blackberry/touch": (2, 2, 1),  # lifted 2, placed 2 of seeds 1000-1001
     "blackberry/vision": (2, 2, 1),  # lifted 2, placed 2
     "blackberry/vision_touch": (2, 2, 1),  # lifted 2, placed 2
+    "spread/strawberry/vision_touch": (2, 2, 1),  # start-spread world: lifted 2, placed 2
     "spread/strawberry/dexfruit": (4, 3, 2),  # start-spread world: lifted 3, placed 3 here
     # (4 and 4 in its evaluation; it places 69 % there, so the bar sits lower)
 }
