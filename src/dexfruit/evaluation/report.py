@@ -328,7 +328,8 @@ def _offset_section(evaluations: list[Evaluation], out: Path) -> str:
         f"{a:.0f}-{b:.0f} mm" for a, b in zip(OFFSET_BINS_MM[:-1], OFFSET_BINS_MM[1:], strict=True)
     ]
     rows, missing = [], []
-    fig, ax = plt.subplots(figsize=(6, 3.6))
+    several_fruits = len({e.fruit for e in evaluations}) > 1
+    fig, ax = plt.subplots(figsize=(6, 4.2))
     for e in evaluations:
         counts = success_by_offset(e)
         if counts is None:
@@ -338,14 +339,15 @@ def _offset_section(evaluations: list[Evaluation], out: Path) -> str:
         rows.append(f"<tr><th>{esc(e.label)} ({esc(e.fruit)})</th>{cells}</tr>")
         ring = [i for i, (_, n) in enumerate(counts) if n]
         rate = [100 * counts[i][0] / counts[i][1] for i in ring]
-        ax.plot(ring, rate, marker="o", label=f"{e.label} ({e.fruit})")
+        label = f"{e.label} ({e.fruit})" if several_fruits else e.label
+        ax.plot(ring, rate, marker="o", label=label)
     ax.set_xticks(range(len(rings)), rings)
     ax.set_ylim(0, 105)
     ax.set_xlabel("pedestal's distance from the start square's centre")
     ax.set_ylabel("fresh fruit placed (%)")
     ax.set_title("success against where the fruit stood", fontsize=10)
-    if rows:
-        ax.legend(fontsize=7, loc="lower left")
+    if rows:  # below the axes: no line hides behind it
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=3)
     fig.tight_layout()
     fig.savefig(out / "success_by_offset.png", dpi=110)
     plt.close(fig)
