@@ -12,16 +12,14 @@ grasp with a high peak force; a fall as a failure. Nothing is simulated here.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
+
+from dexfruit.evaluation.report import read_records
 
 
 def bruise_events(folder: Path) -> dict:
     """{"series": {size: [(grasp, outcome, bruise added %, peak N)]}, "fresh": [...]}."""
-    file = folder / "records.jsonl"
-    if not file.is_file():
-        raise SystemExit(f"{folder} holds no records.jsonl of `dexfruit evaluate`")
-    records = [json.loads(line) for line in file.read_text().splitlines()]
+    records = read_records(folder)
     series: dict[str, list] = {}
     for size in dict.fromkeys(r["size"] for r in records):
         before = 0.0
@@ -43,7 +41,10 @@ def main() -> None:
     parser.add_argument("folders", nargs="+", type=Path, help="`dexfruit evaluate` folders")
     args = parser.parse_args()
     for folder in args.folders:
-        events = bruise_events(folder)
+        try:
+            events = bruise_events(folder)
+        except ValueError as error:
+            raise SystemExit(f"bruise_events: {error}") from None
         print(f"{folder}:")
         for size, rises in events["series"].items():
             for grasp, outcome, added, peak in rises:

@@ -296,7 +296,7 @@ def success_by_offset(e: Evaluation) -> list[tuple[int, int]] | None:
     ``start_offset_mm``; None for evaluations recorded before that field existed."""
     import numpy as np
 
-    fresh = [r for r in _records(e) if r["kind"] == "fresh"]
+    fresh = [r for r in read_records(e.path) if r["kind"] == "fresh"]
     if not fresh or any("start_offset_mm" not in r for r in fresh):
         return None
     distance = np.hypot(*np.array([r["start_offset_mm"] for r in fresh]).T)
@@ -308,9 +308,13 @@ def success_by_offset(e: Evaluation) -> list[tuple[int, int]] | None:
     ]
 
 
-def _records(e: Evaluation) -> list[dict]:
-    file = e.path / "records.jsonl"
-    return [json.loads(line) for line in file.read_text().splitlines()] if file.is_file() else []
+def read_records(folder: str | Path) -> list[dict]:
+    """The per-episode records of a finished `dexfruit evaluate` folder, read only (the
+    protocol's own `Records` also repairs a file cut short, which a report must not do)."""
+    file = Path(folder) / "records.jsonl"
+    if not file.is_file():
+        raise ValueError(f"{folder} holds no records.jsonl; run `dexfruit evaluate --out {folder}`")
+    return [json.loads(line) for line in file.read_text().splitlines()]
 
 
 def _offset_section(evaluations: list[Evaluation], out: Path) -> str:
