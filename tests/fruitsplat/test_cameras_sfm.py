@@ -168,9 +168,9 @@ def test_sfm_recovers_the_orbit_up_to_similarity(scan, tmp_path):
 
 
 def test_sfm_is_reproducible(scan, tmp_path):
-    """A second run gives the same poses up to the float noise of the threaded bundle
-    adjuster (threaded matching gave other poses, at times 5 frames fewer); 12 frames of
-    the orbit, as the nondeterminism would show on any number."""
+    """A second run gives the same poses bit for bit (threaded feature extraction numbered
+    the images in finishing order, which moved a camera by 6 % of the orbit radius); 12
+    frames of the orbit, as the nondeterminism would show on any number."""
     out, _ = scan
     known = read_transforms(out / "transforms.json")[:12]
     masks = [out / "masks" / f"fruit_{c.name.removeprefix('frame_')}.png" for c in known]
@@ -180,18 +180,8 @@ def test_sfm_is_reproducible(scan, tmp_path):
     )
     assert first.n_registered >= 10
     assert [c.name for c in again.cameras] == [c.name for c in first.cameras]
-    # The gauge (BA's similarity freedom) drifts with that noise too, so compare after
-    # aligning the second run to the first. The noise depends on thread timing and grows as
-    # frames get fewer: on 12 frames one camera moved 2.1 % of the orbit radius in a loaded
-    # suite (32 frames: up to 1.15 %); 5 % is still 2.4x tighter than the accuracy bound.
-    estimated = np.array([c.c2w[:3, 3] for c in first.cameras])
-    by_name = {c.name: c for c in known}
-    true = np.array([by_name[c.name].c2w[:3, 3] for c in first.cameras])
-    scale, _, _ = _umeyama(estimated, true)
-    repeated = np.array([c.c2w[:3, 3] for c in again.cameras])
-    s2, r2, t2 = _umeyama(repeated, estimated)
-    moved = np.linalg.norm(s2 * repeated @ r2.T + t2 - estimated, axis=1)
-    assert scale * moved.max() < 0.05 * np.linalg.norm(true, axis=1).mean()
+    np.testing.assert_array_equal([c.c2w for c in again.cameras], [c.c2w for c in first.cameras])
+    np.testing.assert_array_equal(again.points, first.points)
 
 
 def test_circular_pairs_close_the_loop(tmp_path):

@@ -132,6 +132,11 @@ def _reconstruct(
     extraction.use_gpu = False
     extraction.max_image_size = -1
     extraction.sift.peak_threshold = PEAK_THRESHOLD
+    # Threaded extraction writes images to the database in finishing order, so their ids,
+    # and with them the matcher's and mapper's order, changed between runs: on 12 frames a
+    # camera moved 6 % of the orbit radius (CI, 12-25). One thread: the same poses, bit for
+    # bit, at ~15 % more SfM time on 32 frames here.
+    extraction.num_threads = 1
     pycolmap.set_random_seed(0)
     bar.set_postfix_str("features")
     pycolmap.extract_features(
