@@ -91,6 +91,45 @@ def test_policy_rollouts_are_reproducible_and_latency_drops_actions(run_dir):
         run_rollouts(RolloutConfig(**{**config.__dict__, "latency_steps": 4}), progress=False)
 
 
+def test_action_steps_sets_how_many_actions_of_each_chunk_run(run_dir):
+    """The default runs the policy's own n_action_steps (what it was trained for, so shipped
+    figures stand); fewer replan sooner, more run further into the predicted horizon."""
+    import numpy as np
+
+    from dexfruit.evaluation.policy_controller import PolicyController
+    from dexfruit.policy import Policy
+    from dexfruit.sim.env import PickPlaceEnv
+
+    env = PickPlaceEnv(fruit="tomato", size="small", image_size=32, tactile_size=32)
+    obs, info = env.reset(seed=0)
+    env.close()
+    policy = Policy.load(run_dir)
+    ahead = policy.config.horizon - policy.config.n_obs_steps + 1
+
+    def predictions(controller: PolicyController, steps: int) -> tuple[int, list]:
+        calls, actions = 0, []
+        controller.reset(obs, info, np.random.default_rng([0, 1]))
+        for _ in range(steps):
+            calls += not controller.queue
+            actions.append(controller.act(obs))
+        return calls, actions
+
+    default_calls, default_actions = predictions(PolicyController(policy), 12)
+    same_calls, same_actions = predictions(
+        PolicyController(policy, action_steps=policy.config.n_action_steps), 12
+    )
+    assert default_calls == same_calls == -(-12 // policy.config.n_action_steps)
+    np.testing.assert_array_equal(default_actions, same_actions)
+    assert predictions(PolicyController(policy, action_steps=2), 12)[0] == 6
+    longest = PolicyController(policy, action_steps=ahead)
+    assert predictions(longest, ahead)[0] == 1
+    for bad in (0, ahead + 1):
+        with pytest.raises(ValueError, match="action_steps"):
+            PolicyController(policy, action_steps=bad)
+    with pytest.raises(ValueError, match="latency_steps"):
+        PolicyController(policy, latency_steps=2, action_steps=2)
+
+
 def test_every_episode_draws_its_own_sampling_noise(run_dir):
     # The same observations in two episodes must not give the same chunk: reseeding every
     # episode with one seed made a row of "independent" trials replay one noise sequence.
@@ -220,6 +259,15 @@ def test_any_controller_object_can_be_rolled_out():
             return self.inner.act(obs, dt)
 
     recording = Recording()
-    given = run_rollouts(config, progress=False, controller=recording)
+    seen = []
+    given = run_rollouts(
+        config,
+        progress=False,
+        controller=recording,
+        on_step=lambda ep, obs, action, info: seen.append((ep, action, info["grasp_point"])),
+    )
     assert recording.calls == given["episodes"][0]["steps"] == by_name["episodes"][0]["steps"]
+    # on_step saw each step once, with the action that ran and the simulator's info
+    assert len(seen) == recording.calls and {ep for ep, _, _ in seen} == {0}
+    assert all(action.shape == (10,) and point.shape == (3,) for _, action, point in seen)
     assert given["episodes"][0]["bruise_pct"] == by_name["episodes"][0]["bruise_pct"]

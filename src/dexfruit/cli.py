@@ -554,6 +554,7 @@ def _add_method_options(
     )
     add_field(method, config, "checkpoint", metavar="RUN_DIR")
     add_field(p, config, "latency_steps")
+    add_field(p, config, "action_steps", metavar="K")
     add_field(p, config, "samples", metavar="K")
     add_field(p, config, "device")
 

@@ -45,6 +45,9 @@ class RolloutConfig:
     latency_steps: int = 0
     """With a checkpoint: actions dropped at the start of each predicted chunk (the paper's
     execution-latency rule)."""
+    action_steps: int | None = None
+    """With a checkpoint: actions of each predicted chunk executed before the next
+    prediction (default: the policy's own `n_action_steps`, as trained)."""
     samples: int = 1
     """With a checkpoint: action chunks drawn per prediction; their element-wise median is
     executed (robust to single draws that stray)."""

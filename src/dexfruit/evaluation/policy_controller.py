@@ -18,14 +18,18 @@ import numpy as np
 class PolicyController:
     """Adapter from a `Policy` (predict on an observation history) to the controller API."""
 
-    def __init__(self, policy, latency_steps: int = 0):
-        n_action = policy.config.n_action_steps
+    def __init__(self, policy, latency_steps: int = 0, action_steps: int | None = None):
+        n_action = policy.config.n_action_steps if action_steps is None else action_steps
+        ahead = policy.config.horizon - policy.config.n_obs_steps + 1
+        if not 1 <= n_action <= ahead:
+            raise ValueError(f"action_steps must be in [1, {ahead}] for a horizon of {ahead}")
         if not 0 <= latency_steps < n_action:
             raise ValueError(
                 f"latency_steps must be in [0, {n_action - 1}] for chunks of {n_action} actions"
             )
         self.policy = policy
         self.latency_steps = latency_steps
+        self.action_steps = n_action
 
     def reset(self, obs: dict, info: dict, rng: np.random.Generator | None = None) -> None:
         """Start an episode; `rng` seeds this episode's sampling noise.
@@ -48,6 +52,7 @@ class PolicyController:
             self.history.append(obs)
         self.first = False
         if not self.queue:
-            chunk = np.asarray(self.policy.predict(list(self.history)), dtype=np.float64)
+            ahead = self.policy.predict_ahead(list(self.history))
+            chunk = np.asarray(ahead[: self.action_steps], dtype=np.float64)
             self.queue = list(chunk[self.latency_steps :])
         return self.queue.pop(0)

@@ -44,7 +44,7 @@ def make_controller(config: RolloutConfig, catalogue, spec):
     policy = Policy.load(
         config.checkpoint, seed=config.seed, samples=config.samples, device=config.device
     )
-    return PolicyController(policy, config.latency_steps)
+    return PolicyController(policy, config.latency_steps, config.action_steps)
 
 
 FAILURES = ("missed grasp", "knocked off", "dropped in transit", "not released", "not placed")
@@ -83,6 +83,7 @@ def run_rollouts(
     on_fruit: Callable[[FruitWorld, int], None] | None = None,
     rerun_path: str | Path | None = None,
     probe_dir: str | Path | None = None,
+    on_step: Callable[[int, dict, np.ndarray, dict], None] | None = None,
 ) -> dict:
     """Run the episodes; returns the metrics as a JSON-ready dict.
 
@@ -95,16 +96,22 @@ def run_rollouts(
     instead of the one `make_controller` makes from the config (e.g. a diagnostic policy).
     ``on_fruit(world, episodes_done)`` is called after the first reset (0) and after the
     last episode (``config.episodes``), e.g. to scan the fruit a regrasp series handled.
+    ``on_step(episode, obs, action, info)`` sees every step after the simulator ran it
+    (e.g. to trace where the fingers met the fruit in an episode that failed).
     """
     if config.episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {config.episodes}")
     if config.max_steps < 1:  # zero-step episodes would report every one a miss
         raise ValueError(f"max_steps must be at least 1, got {config.max_steps}")
     if config.checkpoint is None and (
-        config.samples != 1 or config.latency_steps != 0 or config.device != "cpu"
+        config.samples != 1
+        or config.latency_steps != 0
+        or config.action_steps is not None
+        or config.device != "cpu"
     ):
         raise ValueError(
-            "--samples, --latency-steps and --device set how a trained policy runs; pass "
+            "--samples, --latency-steps, --action-steps and --device set how a trained policy "
+            "runs; pass "
             "--checkpoint, or leave them out for a scripted controller"
         )
     if video_path is not None:
@@ -166,6 +173,8 @@ def run_rollouts(
             obs, _, terminated, truncated, info = env.step(action)
             step_time += time.perf_counter() - t0
             steps += 1
+            if on_step is not None:
+                on_step(ep, obs, action, info)
             if info["held"]:
                 hold_forces.append(float(info["contact_force"].mean()))
             if video_path is not None and filmed:
