@@ -150,6 +150,32 @@ def test_dart_collect_records_expert_commands_from_states_off_the_path(tmp_path)
     assert len(along) > 3 and np.median(along) < np.median(drift[:, 1])
 
 
+def test_hold_noise_moves_the_wrist_only_while_the_jaw_squeezes_and_labels_the_grasp_height(
+    tmp_path,
+):
+    plain, held = tmp_path / "plain.zarr", tmp_path / "held.zarr"
+    for out, extra in ((plain, []), (held, ["--hold-noise", "0.002"])):
+        common = ["--episodes", "1", "--seed", "5", "--out", str(out), "--no-progress"]
+        assert main(["collect", *ARGS, *common, *extra]) == 0
+    with EpisodeStore.open(plain) as a, EpisodeStore.open(held) as b:
+        assert b.attrs["collect"]["hold_noise"] == 0.002
+        assert b.episode_info(0)["hold_noise"] == 0.002
+        ep_a, ep_b = a.get_episode(0), b.get_episode(0)
+    # Until the expert starts to close, nothing differs: the noise is at rest.
+    closing = int(np.argmax(ep_b["action"][:, 9] > 0.0))
+    assert closing > 5
+    np.testing.assert_array_equal(ep_a["pose"][:closing], ep_b["pose"][:closing])
+    # While it closes and squeezes, the label holds the grasp height and the wrist is
+    # pushed up and down off it (vertical only: x and y follow the label as before).
+    grasp_z = ep_b["action"][closing, 2]
+    squeeze = np.flatnonzero(np.isclose(ep_b["action"][:, 2], grasp_z, atol=1e-6))
+    squeeze = squeeze[squeeze > closing + 3]
+    assert len(squeeze) > 5
+    off = np.abs(ep_b["pose"][squeeze, 2] - grasp_z)
+    plain_off = np.abs(ep_a["pose"][squeeze, 2] - ep_a["action"][squeeze, 2])
+    assert np.median(off) > 0.0003 > np.median(plain_off)
+
+
 def test_jaw_perturbation_stalls_and_wanders_in_free_air_only():
     always = JawPerturbation(0.0, 1.0, 0.5, 0.1, np.random.default_rng(0))
     assert {always.step(0.3 + 0.01 * k, touching=False) for k in range(10)} == {0.0}

@@ -957,6 +957,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_field(p, collect, "gripper_noise", metavar="CLOSURE")
     add_field(p, collect, "gripper_pause_rate", "--gripper-pauses", metavar="RATE")
     add_field(p, collect, "early_close_rate", "--early-close", metavar="SHARE")
+    add_field(p, collect, "hold_noise", metavar="METRES")
     _add_episode_options(p, collect)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--no-progress", action="store_true")

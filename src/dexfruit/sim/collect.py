@@ -52,9 +52,18 @@ class SmoothNoise:
     push then would knock the fruit off its cradle and teach nothing.
     """
 
-    def __init__(self, std: float, time_constant: float, dt: float, rng: np.random.Generator):
+    def __init__(
+        self,
+        std: float,
+        time_constant: float,
+        dt: float,
+        rng: np.random.Generator,
+        at_rest: bool = False,
+    ):
+        """``at_rest``: start at zero, for noise that switches on mid-episode, instead of a
+        draw from the stationary spread."""
         self.std, self.keep, self.rng = std, float(np.exp(-dt / time_constant)), rng
-        self.value = rng.normal(0.0, std, 3) if std > 0 else np.zeros(3)
+        self.value = rng.normal(0.0, std, 3) if std > 0 and not at_rest else np.zeros(3)
 
     def step(self, touching: bool) -> np.ndarray:
         if self.std > 0:
@@ -115,13 +124,14 @@ def _record_episode(
     seed: int,
     size: str,
     rng,
-    wrist_noise: tuple[SmoothNoise, SmoothNoise],
+    wrist_noise: tuple[SmoothNoise, SmoothNoise, SmoothNoise],
     jaw: JawPerturbation,
 ):
-    """One episode; ``wrist_noise`` = (push across the jaw axis, push along it)."""
+    """One episode; ``wrist_noise`` = (push across the jaw axis, push along it, vertical
+    push while the jaw closes on and squeezes the fruit)."""
     obs, info = env.reset(seed=seed, options={"size": size})
     controller.reset(obs, info, rng)
-    across_noise, along_noise = wrist_noise
+    across_noise, along_noise, hold_noise = wrist_noise
     references = {k: obs[reference_key(k)] for k in TACTILE_KEYS}
     contact_closure = 1.0 - info["fruit"]["width"] / env.world.catalogue.gripper.max_opening
     early_close = jaw.early_close_share * contact_closure
@@ -137,6 +147,9 @@ def _record_episode(
         axis = obs_rotation(obs)[:, 1]
         across, along = across_noise.step(touching), along_noise.step(touching or closing)
         executed[:3] += across - across.dot(axis) * axis + along.dot(axis) * axis
+        # on only while the expert holds the grasp height with the jaw on the fruit
+        squeezing = controller.phase in (Phase.CLOSE, Phase.SQUEEZE)
+        executed[2] += hold_noise.step(not squeezing)[2]
         descending = controller.phase is Phase.DESCEND
         executed[9] = jaw.step(float(action[9]), touching, early_close if descending else 0.0)
         obs, _, terminated, truncated, info = env.step(executed)
@@ -156,6 +169,7 @@ def _record_episode(
         "dropped": bool(info["dropped"]),
         "steps": len(episode["pose"]),
         "action_noise": across_noise.std,
+        "hold_noise": hold_noise.std,
         "gripper_noise": jaw.noise.std,
         "gripper_pause_rate": jaw.pause_rate,
         "early_close": early_close,
@@ -230,12 +244,18 @@ def collect(config: CollectConfig, out: str | Path, progress: bool = True) -> di
         size = sizes[int(rng.integers(len(sizes)))]
         wrist_noise = tuple(
             SmoothNoise(
-                config.action_noise,
+                std,
                 config.noise_time_constant,
                 1.0 / env.config.control_hz,
                 np.random.default_rng([seed, stream]),
+                at_rest=stream == 23,
             )
-            for stream in (11, 17)  # across the jaw axis, along it
+            # across the jaw axis, along it, vertical while squeezing (off until then)
+            for std, stream in (
+                (config.action_noise, 11),
+                (config.action_noise, 17),
+                (config.hold_noise, 23),
+            )
         )
         early_rng = np.random.default_rng([seed, 19])
         early = early_rng.random() < config.early_close_rate

@@ -111,6 +111,12 @@ class CollectConfig:
     keeps the expert's open jaw: demos then show a policy that closed too soon above the
     fruit to open and go on down (cloned policies stall there; docs/policy.md; e.g. 0.3).
     0 = never."""
+    hold_noise: float = 0.0
+    """Std (m) of smooth vertical noise on the executed wrist while the jaw closes on and
+    squeezes the fruit on its cradle (the expert's close and squeeze phases); the recorded
+    action stays the expert's, which holds the grasp height. Without it no demo shows a
+    wrist that sank while squeezing going back up, and cloned policies sink there and
+    wedge large berries out of the jaw (docs/policy.md; e.g. 0.0015). 0 = none."""
     speed_spread: float = SPEED_SPREAD
     """Half-width (m/s) of the per-episode spread of the expert's wrist speed around its
     default (0 = one speed). The window cannot show it, yet a policy cloned from demos
@@ -121,7 +127,7 @@ class CollectConfig:
             raise ValueError(f"episodes must be at least 1, got {self.episodes}")
         if self.max_steps < 1:
             raise ValueError(f"max_steps must be at least 1, got {self.max_steps}")
-        for name in ("action_noise", "gripper_noise"):
+        for name in ("action_noise", "gripper_noise", "hold_noise"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         for name in ("gripper_pause_rate", "early_close_rate"):
