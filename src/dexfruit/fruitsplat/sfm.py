@@ -135,7 +135,7 @@ def _reconstruct(
     # Threaded extraction writes images to the database in finishing order, so their ids,
     # and with them the matcher's and mapper's order, changed between runs: on 12 frames a
     # camera moved 6 % of the orbit radius (CI, 12-25). One thread: the same poses, bit for
-    # bit, at ~15 % more SfM time on 32 frames here.
+    # bit, at ~10 % more SfM time on 32 frames here.
     extraction.num_threads = 1
     pycolmap.set_random_seed(0)
     bar.set_postfix_str("features")
