@@ -15,14 +15,13 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from dexfruit.evaluation.config import EvaluateConfig, RolloutConfig
-from dexfruit.evaluation.protocol import plan
+from dexfruit.evaluation.protocol import plan, unit_rollout
 from dexfruit.evaluation.report import read_records
 from dexfruit.evaluation.rollout import FAILURES, run_rollouts
 from dexfruit.sim.controllers import obs_rotation
@@ -100,13 +99,7 @@ def trace_folder(folder: Path, kinds: set[str], every: bool = False) -> list[dic
     for unit in plan(config):
         if unit.key not in failing and not every:
             continue
-        rollout = replace(
-            config.rollout,
-            size=unit.size,
-            seed=unit.seed,
-            episodes=unit.episodes,
-            same_fruit=unit.kind == "regrasp",
-        )
+        rollout = unit_rollout(config.rollout, unit)
         steps: dict[int, list] = {}
 
         def keep(ep: int, obs: dict, action: np.ndarray, info: dict, steps=steps) -> None:

@@ -59,18 +59,23 @@ def plan(config: EvaluateConfig) -> list[Unit]:
     return units
 
 
-def run_unit(
-    rollout: RolloutConfig, unit: Unit, clip: Path | None = None, clip_episodes: int = 1
-) -> list[dict]:
-    """The records of one unit: one per episode, tagged with the unit; with ``clip``, a
-    video of its first ``clip_episodes`` (wrist and both tactile views)."""
-    config = replace(
+def unit_rollout(rollout: RolloutConfig, unit: Unit) -> RolloutConfig:
+    """The rollout that runs one unit's episodes (a regrasp series keeps its fruit)."""
+    return replace(
         rollout,
         size=unit.size,
         seed=unit.seed,
         episodes=unit.episodes,
         same_fruit=unit.kind == "regrasp",
     )
+
+
+def run_unit(
+    rollout: RolloutConfig, unit: Unit, clip: Path | None = None, clip_episodes: int = 1
+) -> list[dict]:
+    """The records of one unit: one per episode, tagged with the unit; with ``clip``, a
+    video of its first ``clip_episodes`` (wrist and both tactile views)."""
+    config = unit_rollout(rollout, unit)
     report = run_rollouts(config, video_path=clip, video_episodes=clip_episodes, progress=False)
     return [
         {
