@@ -22,7 +22,7 @@ class PolicyController:
         n_action = policy.config.n_action_steps if action_steps is None else action_steps
         ahead = policy.config.horizon - policy.config.n_obs_steps + 1
         if not 1 <= n_action <= ahead:
-            raise ValueError(f"action_steps must be in [1, {ahead}] for a horizon of {ahead}")
+            raise ValueError(f"action_steps must be in [1, {ahead}], the actions it predicts")
         if not 0 <= latency_steps < n_action:
             raise ValueError(
                 f"latency_steps must be in [0, {n_action - 1}] for chunks of {n_action} actions"

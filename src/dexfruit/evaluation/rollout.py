@@ -111,8 +111,7 @@ def run_rollouts(
     ):
         raise ValueError(
             "--samples, --latency-steps, --action-steps and --device set how a trained policy "
-            "runs; pass "
-            "--checkpoint, or leave them out for a scripted controller"
+            "runs; pass --checkpoint, or leave them out for a scripted controller"
         )
     if video_path is not None:
         check_video_path(video_path)

@@ -248,13 +248,13 @@ def collect(config: CollectConfig, out: str | Path, progress: bool = True) -> di
                 config.noise_time_constant,
                 1.0 / env.config.control_hz,
                 np.random.default_rng([seed, stream]),
-                at_rest=stream == 23,
+                at_rest=at_rest,
             )
-            # across the jaw axis, along it, vertical while squeezing (off until then)
-            for std, stream in (
-                (config.action_noise, 11),
-                (config.action_noise, 17),
-                (config.hold_noise, 23),
+            # across the jaw axis, along it, vertical while squeezing (at rest until then)
+            for std, stream, at_rest in (
+                (config.action_noise, 11, False),
+                (config.action_noise, 17, False),
+                (config.hold_noise, 23, True),
             )
         )
         early_rng = np.random.default_rng([seed, 19])
