@@ -26,7 +26,7 @@ MODELS = Path(__file__).resolve().parents[1] / "models"
 
 SHIPPED = {
     # fruit/variant: (episodes, lifted bar, placed bar), then what it did there
-    "strawberry/dexfruit": (4, 4, 3),  # lifted 4, placed 3 of seeds 1000-1003
+    "strawberry/dexfruit": (4, 4, 3),  # lifted 4, placed 4 of seeds 1000-1003
     "strawberry/touch": (2, 2, 1),  # lifted 2, placed 2 of seeds 1000-1001
     "strawberry/vision": (2, 2, 1),  # lifted 2, placed 2
     "strawberry/vision_touch": (2, 2, 1),  # lifted 2, placed 2
