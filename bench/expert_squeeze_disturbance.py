@@ -3,7 +3,7 @@
 Runs the scripted expert on one size class and, only during its close and squeeze phases,
 shifts the commanded wrist height: by a constant offset (ramped in over 5 steps) or, with
 ``--sink-rate``, by a steady sink down to that offset. Prints how many fruit were placed
-and how many knocked off. A learned switch's failed grasps sink 5-8 mm while squeezing;
+and how many knocked off. The image-gate switch's failed grasps sank 5-8 mm while squeezing;
 this separates "squeezing at the wrong height" from "moving while squeezing".
 
     python bench/expert_squeeze_disturbance.py --offset-mm -4 --episodes 12
