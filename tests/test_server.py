@@ -256,7 +256,13 @@ def test_clients_that_vanish_mid_message_or_before_the_reply_do_not_stop_the_ser
     whole = _predict_frame(WINDOW)
     for cut in (3, PREFIX.size + 5, len(whole) // 2, len(whole)):
         with _connect(server) as sock:
-            sock.sendall(whole[:cut])  # then close without reading a reply
+            sock.sendall(whole[:cut])
+            if cut == len(whole):
+                # A whole predict draws from the noise all clients share: wait until its reply
+                # is on the way (peeked, never read) so it cannot land between the good
+                # client's reset and predict (CI, 12-25: 60 of 150 actions differed).
+                assert sock.recv(1, socket.MSG_PEEK)
+        # closed without reading a reply
     _assert_serves(server, expected)
 
 

@@ -167,6 +167,10 @@ def _reconstruct(
     options = pycolmap.IncrementalPipelineOptions()
     options.random_seed = 0  # the pipeline's own seed (default -1: random)
     options.mapper.random_seed = 0
+    # Threaded mapping still gave other poses from the same database now and then under load
+    # (3 of 140 runs with two busy cores here; CI, 12-25: a camera 0.74 off); one thread:
+    # none of 300, and mapping 12 frames took no longer.
+    options.num_threads = 1
     # A fruit is small in the frame: COLMAP's defaults (100 inliers to start a model, 30 to
     # add an image) are made for scenes filling it.
     options.mapper.init_min_num_inliers = INIT_MIN_INLIERS
