@@ -40,7 +40,7 @@ SHIPPED = {
     "blackberry/vision_touch": (2, 2, 1),  # lifted 2, placed 2
     "spread/strawberry/vision_touch": (2, 2, 1),  # start-spread world: lifted 2, placed 2
     "spread/strawberry/dexfruit": (4, 3, 2),  # start-spread world: lifted 3, placed 3 here
-    # (4 and 4 in its evaluation; it places 69 % there, so the bar sits lower)
+    # (4 and 4 in its evaluation; it places 83 % there, so the bar sits lower)
 }
 """Shipped models and their bars on medium fruit from seed 1000."""
 SPREAD_WORLD = 0.03
